@@ -59,3 +59,16 @@ def test_first_frame_residual_decoding_returns_the_real_first_frame_and_bad_mode
     assert np.array_equal(out[0], frame)  # the causal VAE decodes frame 0 from z0 alone: the residual is 0
     with pytest.raises(ValidationError, match="decode"):
         model.imagine(frame, _flow(), steps=1, decode="sharpest")
+
+
+def test_first_frame_residual_decoding_reproduces_a_static_scene_exactly(model):
+    import torch
+
+    frame = _frame(4)
+    static = torch.from_numpy(frame.astype(np.float32) / 127.5 - 1.0).permute(2, 0, 1)[None, :, None]
+    latents = model.encode_video(static.expand(1, -1, T, -1, -1).contiguous())
+    out = model.render(latents, frame, "first_frame_residual")[0]
+    # whatever the VAE does to a scene that does not move cancels: every frame is the real frame
+    assert np.abs(out.astype(int) - frame[None].astype(int)).max() <= 1
+    direct = model.render(latents, frame, "direct")[0]
+    assert np.abs(direct.astype(int) - frame[None].astype(int)).max() > 10  # a random VAE is far from it

@@ -130,3 +130,17 @@ def test_vae_pretraining_moves_the_vae_and_decoder_only_tuning_keeps_the_encoder
     assert any(not torch.equal(decoder[k], v) for k, v in vae.decoder.state_dict().items())
     set_latent_stats(vae, clips, frames=9)
     assert len(vae.config.latents_mean) == 16 and min(vae.config.latents_std) > 0
+
+
+def test_lr_schedules_warm_up_then_hold_or_decay_to_the_floor():
+    from contactflow.model.train import lr_factor
+
+    const = lr_factor(TrainConfig(max_steps=100, warmup_steps=9))
+    assert const(0) == pytest.approx(0.1) and const(9) == 1.0 and const(99) == 1.0
+    cos = lr_factor(TrainConfig(max_steps=100, warmup_steps=10, lr_schedule="cosine", min_lr_ratio=0.2))
+    values = [cos(s) for s in range(10, 101)]
+    assert values[0] == pytest.approx(1.0) and values[-1] == pytest.approx(0.2)
+    assert all(a >= b for a, b in zip(values, values[1:]))
+    assert cos(55) == pytest.approx(0.6)  # half way: the mean of peak and floor
+    with pytest.raises(Exception, match="lr_schedule"):
+        TrainConfig(lr_schedule="linear")

@@ -36,11 +36,20 @@ def _prepare_out(out: Path) -> None:
 
 
 def checkpoint_control_source(path: Path) -> str:
-    """The control a checkpoint was trained with (its ``train_config.json``; default contact flow)."""
+    """The control a checkpoint was trained with (default contact flow).
+
+    Read from the ``train_config.json`` next to a packaged model, else from the training record
+    that ``contactflow train`` stores in a ``final/`` directory's ``contactflow.json``.
+    """
     cfg = Path(path) / "train_config.json"
-    if not cfg.is_file():
-        return "contact_flow"
-    return json.loads(cfg.read_text()).get("data", {}).get("control_source", "contact_flow")
+    meta = Path(path) / "contactflow.json"
+    if cfg.is_file():
+        data = json.loads(cfg.read_text()).get("data", {})
+    elif meta.is_file():
+        data = json.loads(meta.read_text()).get("train", {}).get("config", {}).get("data", {})
+    else:
+        data = {}
+    return data.get("control_source", "contact_flow")
 
 
 def load_demo_models(config: DemoConfig) -> tuple[dict, dict]:

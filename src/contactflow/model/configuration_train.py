@@ -12,6 +12,7 @@ from contactflow.model.dataset import ClipDataConfig
 
 TRAINABLE = ("branch", "all")
 PRECISIONS = ("no", "bf16", "fp16")
+LR_SCHEDULES = ("constant", "cosine")
 
 
 @dataclass
@@ -29,7 +30,10 @@ class TrainConfig:
         gradient_accumulation: micro-batches per optimizer step.
         learning_rate: AdamW learning rate.
         weight_decay: AdamW weight decay.
-        warmup_steps: linear warm-up, then constant.
+        warmup_steps: linear warm-up, then ``lr_schedule``.
+        lr_schedule: ``"constant"`` or ``"cosine"`` (from the peak down to ``min_lr_ratio`` x peak at
+            ``max_steps``).
+        min_lr_ratio: the cosine schedule's final learning rate as a fraction of the peak.
         max_grad_norm: gradient clipping (0 = off).
         mixed_precision: ``"no"``, ``"bf16"`` (GPU) or ``"fp16"``.
         gradient_checkpointing: recompute block activations in backward (memory for compute).
@@ -63,6 +67,8 @@ class TrainConfig:
     learning_rate: float = 1e-4
     weight_decay: float = 0.0
     warmup_steps: int = 50
+    lr_schedule: str = "constant"
+    min_lr_ratio: float = 0.1
     max_grad_norm: float = 1.0
     mixed_precision: str = "no"
     gradient_checkpointing: bool = False
@@ -90,6 +96,10 @@ class TrainConfig:
             raise ValidationError("trainable", f"one of {TRAINABLE}", repr(self.trainable))
         if self.mixed_precision not in PRECISIONS:
             raise ValidationError("mixed_precision", f"one of {PRECISIONS}", repr(self.mixed_precision))
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValidationError("lr_schedule", f"one of {LR_SCHEDULES}", repr(self.lr_schedule))
+        if not 0.0 <= self.min_lr_ratio <= 1.0:
+            raise ValidationError("min_lr_ratio", "a fraction in [0, 1]", repr(self.min_lr_ratio))
         if not 0.0 <= self.control_dropout < 1.0:
             raise ValidationError("control_dropout", "a probability in [0, 1)", repr(self.control_dropout))
         for name in ("max_steps", "batch_size", "gradient_accumulation"):

@@ -208,15 +208,17 @@ def main(argv=None) -> int:
     if args.cmd == "package":
         print(package_model(args.final, args.dest, args.vae_from, tuple(args.file)))
         return 0
+    from contactflow.demo.run import checkpoint_control_source
     from contactflow.model.world_model import ContactFlowWorldModel
 
-    models = {}
+    models, sources = {}, {}
     for spec in args.model:
         name, path = spec.split("=", 1)
         models[name] = ContactFlowWorldModel.from_pretrained(path)
+        sources[name] = checkpoint_control_source(Path(path))
     decodes = tuple(args.decode or ("direct",))
     result = evaluate_demo(models, args.heldout, start=args.start, steps=args.steps, keep_videos=args.strips,
-                           decodes=decodes)
+                           decodes=decodes, control_sources=sources)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     for i, (eid, vids) in enumerate(result.pop("videos").items()):

@@ -178,6 +178,22 @@ def load_checkpoint(path: Path, accelerator, params: dict, optimizer, lr_schedul
     return int(json.loads(state_path.read_text())["step"])
 
 
+def lr_factor(config: TrainConfig):
+    """The learning-rate multiplier per optimizer step: linear warm-up, then constant or cosine."""
+    warmup = max(0, int(config.warmup_steps))
+    total = int(config.max_steps)
+
+    def factor(s: int) -> float:
+        if s < warmup:
+            return (s + 1) / (warmup + 1)
+        if config.lr_schedule == "constant" or total <= warmup:
+            return 1.0
+        progress = min(1.0, (s - warmup) / (total - warmup))
+        return config.min_lr_ratio + (1.0 - config.min_lr_ratio) * 0.5 * (1.0 + math.cos(math.pi * progress))
+
+    return factor
+
+
 def find_resume(config: TrainConfig) -> Path | None:
     if config.resume is None:
         return None
@@ -232,8 +248,7 @@ def train(config: TrainConfig, progress: bool = True) -> dict:
                                          generator=torch.Generator().manual_seed(config.seed))
     module = TrainingModule(model, config)
     optimizer = torch.optim.AdamW(list(params.values()), lr=config.learning_rate, weight_decay=config.weight_decay)
-    warmup = max(0, int(config.warmup_steps))
-    lr_scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: min(1.0, (s + 1) / (warmup + 1)))
+    lr_scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lr_factor(config))
     module, optimizer, loader, lr_scheduler = accelerator.prepare(module, optimizer, loader, lr_scheduler)
     out = Path(config.output_dir)
     step = 0

@@ -22,27 +22,61 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from contactflow.core.errors import ValidationError
 
-def load_clips(source: str, camera: str | None = None, max_episodes: int | None = None) -> np.ndarray:
-    """(N, T, H, W, 3) uint8 RGB of a LeRobot dataset's episodes (all the same size)."""
+
+def load_clips(source: str, camera: str | None = None, max_episodes: int | None = None,
+               with_regions: bool = False):
+    """(N, T, H, W, 3) uint8 RGB of a LeRobot dataset's episodes (all the same size).
+
+    With ``with_regions`` also returns (N, T, H, W) uint8 region codes from the segmentation:
+    0 = scene, 1 = manipulated object (labels ``object/``), 2 = agent (robot or hand).
+    """
     from contactflow.data.lerobot import LeRobotDataset
 
     ds = LeRobotDataset(source)
-    clips = []
+    clips, regions = [], []
     for i in range(len(ds) if max_episodes is None else min(len(ds), max_episodes)):
         stream = ds.load_episode(i).camera_stream(camera)
         clips.append(np.stack([np.asarray(stream.rgb[t]) for t in range(len(stream.rgb))]))
-    return np.stack(clips)
+        if with_regions:
+            if stream.segmentation is None:
+                raise ValidationError(f"{source}: episode {i} segmentation", "a segmentation for region weights",
+                                      "None")
+            objects = stream.label_ids("object/")
+            codes = np.zeros(clips[-1].shape[:3], np.uint8)
+            for t in range(len(codes)):
+                codes[t][np.isin(stream.segmentation[t], objects)] = OBJECT
+                codes[t][stream.agent_mask(t)] = AGENT
+            regions.append(codes)
+    return (np.stack(clips), np.stack(regions)) if with_regions else np.stack(clips)
+
+
+SCENE, OBJECT, AGENT = 0, 1, 2
+
+
+def region_weights(regions: np.ndarray, object_weight: float, agent_weight: float) -> np.ndarray:
+    """Per-pixel loss weights from region codes, normalized to mean 1 over the batch."""
+    w = np.ones(regions.shape, np.float32)
+    w[regions == OBJECT] = object_weight
+    w[regions == AGENT] = agent_weight
+    return w / max(float(w.mean()), 1e-6)
 
 
 def train_autoencoder(vae, clips: np.ndarray, steps: int = 600, batch_size: int = 8, crop: int = 32,
                       frames: int = 5, learning_rate: float = 1e-3, kl_weight: float = 1e-6, seed: int = 0,
                       time_limit_s: float = 0.0, log_path: Path | None = None, progress: bool = True,
-                      decoder_only: bool = False) -> list[dict]:
+                      decoder_only: bool = False, regions: np.ndarray | None = None, object_weight: float = 1.0,
+                      agent_weight: float = 1.0, deterministic: bool = False) -> list[dict]:
     """Train ``vae`` in place on random crops of ``clips`` (N, T, H, W, 3) uint8; returns the log.
 
     ``decoder_only`` freezes the encoder (so latents, and models trained on them, stay valid) and
     trains the decoder on the posterior mode: it repairs reconstructions without touching latents.
+    ``regions`` (N, T, H, W) codes from :func:`load_clips` weight the reconstruction loss per pixel
+    (``object_weight`` on the manipulated object, ``agent_weight`` on the robot or hand): the world
+    model's loss and the agent-masked metrics ignore the agent and hinge on the small object, so
+    the VAE's capacity goes where it is scored. ``deterministic`` decodes the posterior mean
+    (a plain autoencoder; the KL term still keeps the latent scale in check).
     """
     from tqdm import tqdm
 
@@ -66,15 +100,21 @@ def train_autoencoder(vae, clips: np.ndarray, steps: int = 600, batch_size: int 
         x = rng.integers(0, W - crop + 1, batch_size)
         batch = np.stack([clips[i, a:a + frames, b:b + crop, c:c + crop] for i, a, b, c in zip(idx, t, y, x)])
         video = torch.from_numpy(batch).float().div(127.5).sub(1.0).permute(0, 4, 1, 2, 3)
+        weight = torch.ones(())
+        if regions is not None:
+            codes = np.stack([regions[i, a:a + frames, b:b + crop, c:c + crop] for i, a, b, c in zip(idx, t, y, x)])
+            weight = torch.from_numpy(region_weights(codes, object_weight, agent_weight))[:, None]
         if decoder_only:
             with torch.no_grad():
                 latent = vae.encode(video).latent_dist.mode()
             recon = vae.decode(latent).sample
-            loss = (recon - video).abs().mean() + (recon - video).pow(2).mean()
+            err = recon - video
+            loss = (weight * (err.abs() + err.pow(2))).mean()
         else:
             posterior = vae.encode(video).latent_dist
-            recon = vae.decode(posterior.sample()).sample
-            rec = (recon - video).abs().mean() + (recon - video).pow(2).mean()
+            recon = vae.decode(posterior.mode() if deterministic else posterior.sample()).sample
+            err = recon - video
+            rec = (weight * (err.abs() + err.pow(2))).mean()
             kl = posterior.kl().mean() / np.prod(video.shape[1:])
             loss = rec + kl_weight * kl
         opt.zero_grad(set_to_none=True)
@@ -124,9 +164,15 @@ def main(argv=None) -> int:
     p.add_argument("--crop", type=int, default=32, help="crop size (pixels)")
     p.add_argument("--frames", type=int, default=5, help="frames per training clip (4k + 1)")
     p.add_argument("--init", help="continue from this checkpoint (its VAE and its random networks)")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    p.add_argument("--object-weight", type=float, default=1.0,
+                   help="loss weight of the manipulated object's pixels (segmentation labels object/)")
+    p.add_argument("--agent-weight", type=float, default=1.0, help="loss weight of the robot's / hand's pixels")
+    p.add_argument("--deterministic", action="store_true", help="decode the posterior mean (plain autoencoder)")
     args = p.parse_args(argv)
-    torch.set_num_threads(1)
-    clips = load_clips(args.data)
+    torch.set_num_threads(args.threads)
+    weighted = args.object_weight != 1.0 or args.agent_weight != 1.0
+    clips, regions = load_clips(args.data, with_regions=True) if weighted else (load_clips(args.data), None)
     if args.init:
         model = ContactFlowWorldModel.from_pretrained(args.init, preset=args.preset)
     else:
@@ -135,7 +181,9 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     log = train_autoencoder(model.vae, clips, steps=args.steps, batch_size=args.batch_size, seed=args.seed,
                             learning_rate=args.lr, crop=args.crop, frames=args.frames, decoder_only=args.decoder_only,
-                            time_limit_s=args.time_limit, log_path=out / "vae_log.jsonl")
+                            time_limit_s=args.time_limit, log_path=out / "vae_log.jsonl", regions=regions,
+                            object_weight=args.object_weight, agent_weight=args.agent_weight,
+                            deterministic=args.deterministic)
     if not args.decoder_only:
         set_latent_stats(model.vae, clips, frames=model.preset.num_frames)
     model.save_pretrained(out, extra={"vae_pretraining": {"steps": log[-1]["step"] if log else 0,

@@ -535,10 +535,13 @@ class ContactFlowWorldModel:
             seed: noise seed (same seed, same result).
             splat_radius: raster splat radius when rasterizing ContactFlows.
             decode: ``"direct"``: frames are the VAE decoding of the sampled latents; or
-                ``"first_frame_residual"``: ``x0 + D(z) - D(z0 repeated)``, i.e. only the decoded
-                change from the first frame is added to the real (sharp) first frame, so the
-                VAE's reconstruction error of the static scene cancels (helps weak VAEs such as
-                the tiny demo's; not the paper's setting).
+                ``"first_frame_residual"``: ``S + D(z) - D(E(S))`` with ``S`` the static clip that
+                repeats the real first frame, i.e. only the decoded change from the static scene
+                is added to the real (sharp) first frame, so the VAE's reconstruction error of
+                whatever did not move cancels (helps weak VAEs such as the tiny demo's; not the
+                paper's setting). The reference is the round trip of the whole static clip, not
+                ``z0`` repeated: a causal Wan VAE codes the same content differently in frame 0
+                (one frame) and in later latent frames (four frames each).
 
         Returns:
             (T, H, W, 3) uint8, or (K, T, H, W, 3) for a list / 5-D control.
@@ -592,8 +595,9 @@ class ContactFlowWorldModel:
         if decode == "first_frame_residual":
             frame = torch.from_numpy(np.asarray(first_frame).astype(np.float32) / 127.5 - 1.0)
             frame = frame.permute(2, 0, 1)[None, :, None].to(video.device)
-            z0 = latents[:1, :, :1]
-            static = self.decode_latents(z0.expand(1, -1, latents.shape[2], -1, -1).contiguous())
+            static_clip = frame.expand(1, -1, video.shape[2], -1, -1).contiguous()
+            with torch.no_grad():
+                static = self.decode_latents(self.encode_video(static_clip))
             video = (frame + video - static).clamp(-1.0, 1.0)
         return ((video + 1.0) * 127.5).round().clamp(0, 255).to(torch.uint8).permute(0, 2, 3, 4, 1).cpu().numpy()
 
