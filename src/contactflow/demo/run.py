@@ -1,7 +1,7 @@
 """The demo pipeline: simulate held-out scenes on every embodiment, extract their contact flow and
 score it against the simulator's ground truth, imagine every clip with the committed demo models
-(and the copy-the-first-frame baseline), score the rollouts with agent-masked metrics, and write
-one HTML report plus ``report.json``.
+from the *extracted* contact flow (and the copy-the-first-frame baseline), score the rollouts with
+agent-masked metrics, and write one HTML report plus ``report.json``.
 
 The demo models were trained on Panda episodes only, so the rollouts on the other embodiments
 measure embodiment transfer (the paper's central claim) in simulation.
@@ -173,7 +173,8 @@ def run_demo(config: DemoConfig) -> dict:
         t0 = time.perf_counter()
         result = evaluate_demo(models, model_data, start=window["start"], num_frames=window["num_frames"],
                                steps=config.imagine_steps, seed=config.seed, progress=config.progress,
-                               keep_videos=config.videos, control_sources=sources)
+                               keep_videos=config.videos, control_sources=sources,
+                               flow_dir=out / "extraction" / emb / "flows")
         clips += _clip_entries(emb, result, 8.0)
         result.pop("videos", None)
         rollouts[emb] = result
@@ -183,7 +184,8 @@ def run_demo(config: DemoConfig) -> dict:
     tables = [extraction_table(extraction),
               rollout_table(f"Rollouts on held-out {train_emb} scenes (the training embodiment)", rollouts[train_emb],
                             f"frames {window['start'] + 1}..{window['start'] + window['num_frames'] - 1} of each clip, "
-                            f"{config.imagine_steps} sampling steps; metrics outside the robot mask.")]
+                            f"{config.imagine_steps} sampling steps, imagined from the extracted contact flow; "
+                            "metrics outside the robot mask.")]
     for emb in config.embodiments[1:]:
         tables.append(rollout_table(f"Embodiment transfer: models trained on {train_emb} only, evaluated on {emb}",
                                     rollouts[emb], "Same models, same protocol; the contact flow comes from the "

@@ -58,7 +58,8 @@ def object_centroid_from_color(frame: np.ndarray, color: np.ndarray, tolerance: 
 
 def evaluate_demo(models: dict, heldout: str | Path, start: int = 12, num_frames: int = 17, steps: int = 20,
                   seed: int = 0, progress: bool = True, keep_videos: int = 0,
-                  decodes: tuple[str, ...] = ("direct",), control_sources: dict | None = None) -> dict:
+                  decodes: tuple[str, ...] = ("direct",), control_sources: dict | None = None,
+                  flow_dir: str | Path | None = None) -> dict:
     """Score models on held-out episodes against the ground truth (frames 1 .. T-1 of one window).
 
     Args:
@@ -71,6 +72,9 @@ def evaluate_demo(models: dict, heldout: str | Path, start: int = 12, num_frames
         control_sources: model name -> ``ClipDataConfig.control_source`` it was trained with
             (default ``"contact_flow"``); a ``"robot_silhouette"`` model gets the clip's agent
             mask as its control.
+        flow_dir: extraction output (``<episode_id>.cflow.safetensors``) whose contact flow the
+            models imagine from; None = the simulator's ground-truth contact patch. A clip whose
+            episode has no extracted flow is skipped and listed under ``"skipped"``.
 
     Returns:
         ``{"per_model": {name: {"psnr_masked", "ssim_masked", "object_error_px", ...}},
@@ -82,6 +86,7 @@ def evaluate_demo(models: dict, heldout: str | Path, start: int = 12, num_frames
     """
     from tqdm import tqdm
 
+    from contactflow.core.errors import FileFormatError, ValidationError
     from contactflow.metrics.masked import psnr_frames, ssim_frames
     from contactflow.model.dataset import (
         ClipDataConfig,
@@ -93,12 +98,17 @@ def evaluate_demo(models: dict, heldout: str | Path, start: int = 12, num_frames
 
     first = next(iter(models.values())).preset
     data = ContactFlowClipDataset(ClipDataConfig(source=str(heldout), num_frames=num_frames, window_stride=1,
-                                                 height=first.height, width=first.width, cache_windows=False))
+                                                 height=first.height, width=first.width, cache_windows=False,
+                                                 flow_dir=None if flow_dir is None else str(flow_dir)))
     indices = [i for i, (_, s) in enumerate(data.windows) if s == start]
     names = [f"{n} [{d}]" for n in models for d in decodes] + ["copy frame 0"]
-    per_clip, videos = [], {}
+    per_clip, videos, skipped = [], {}, []
     for n_clip, index in enumerate(tqdm(indices, desc="evaluate", disable=not progress)):
-        w = data.window(index)
+        try:
+            w = data.window(index)
+        except FileFormatError as exc:  # no extracted flow for this episode (extraction skipped it)
+            skipped.append({"episode_id": data.windows[index][0], "reason": str(exc)})
+            continue
         gt, agent, control = w["rgb"], w["agent_mask"], w["control"]
         stream = w["episode"].camera_stream(data.config.camera)
         cam = stream.camera
@@ -134,14 +144,18 @@ def evaluate_demo(models: dict, heldout: str | Path, start: int = 12, num_frames
         per_clip.append(row)
         if n_clip < keep_videos:
             videos[w["episode_id"]] = {"gt": gt, "flow": w["flow"], "camera": w["camera"], **preds}
+    if not per_clip:
+        raise ValidationError(f"{heldout}: clips starting at frame {start}", "at least one clip with contact flow",
+                              f"none of {len(indices)} ({skipped[0]['reason'] if skipped else 'no such window'})")
     summary = {}
     for name in names:
         vals = {k: np.array([r[name][k] for r in per_clip]) for k in ("psnr_masked", "ssim_masked", "object_error_px")}
         summary[name] = {k: float(np.nanmean(v)) for k, v in vals.items()}
         summary[name]["clips"] = len(per_clip)
-    return {"per_model": summary, "per_clip": per_clip, "videos": videos,
+    return {"per_model": summary, "per_clip": per_clip, "videos": videos, "skipped": skipped,
             "settings": {"start": start, "num_frames": num_frames, "steps": steps, "seed": seed,
-                         "heldout": str(heldout)}}
+                         "heldout": str(heldout), "contact_flow": "ground truth" if flow_dir is None
+                         else f"extracted ({flow_dir})"}}
 
 
 def results_table(result: dict) -> str:
