@@ -43,3 +43,12 @@ def test_packaged_model_stores_half_precision_and_refuses_a_vae_with_another_enc
     assert (dest / "log.jsonl").is_file()
     with pytest.raises(ValidationError, match="another encoder"):
         package_model(tmp_path / "final", tmp_path / "pkg2", vae_from=tmp_path / "other")
+
+
+def test_evaluation_can_score_the_vae_round_trip_reference(synthetic_dataset):
+    model = ContactFlowWorldModel.from_preset("tiny", seed=0)
+    result = evaluate_demo({"random": model}, synthetic_dataset, start=0, num_frames=9, steps=1, progress=False,
+                           vae_reference=True)
+    assert set(result["per_model"]) == {"random [direct]", "copy frame 0", "VAE round trip"}
+    ref = result["per_model"]["VAE round trip"]
+    assert np.isfinite(ref["psnr_masked"]) and ref["psnr_masked"] < result["per_model"]["copy frame 0"]["psnr_masked"]

@@ -59,7 +59,7 @@ def object_centroid_from_color(frame: np.ndarray, color: np.ndarray, tolerance: 
 def evaluate_demo(models: dict, heldout: str | Path, start: int = 12, num_frames: int = 17, steps: int = 20,
                   seed: int = 0, progress: bool = True, keep_videos: int = 0,
                   decodes: tuple[str, ...] = ("direct",), control_sources: dict | None = None,
-                  flow_dir: str | Path | None = None) -> dict:
+                  flow_dir: str | Path | None = None, vae_reference: bool = False) -> dict:
     """Score models on held-out episodes against the ground truth (frames 1 .. T-1 of one window).
 
     Args:
@@ -75,6 +75,9 @@ def evaluate_demo(models: dict, heldout: str | Path, start: int = 12, num_frames
         flow_dir: extraction output (``<episode_id>.cflow.safetensors``) whose contact flow the
             models imagine from; None = the simulator's ground-truth contact patch. A clip whose
             episode has no extracted flow is skipped and listed under ``"skipped"``.
+        vae_reference: also score ``"VAE round trip"``: the ground-truth clip encoded and decoded
+            by the first model's VAE (``direct`` decoding), the upper bound of what any world model
+            on that VAE can show.
 
     Returns:
         ``{"per_model": {name: {"psnr_masked", "ssim_masked", "object_error_px", ...}},
@@ -84,6 +87,7 @@ def evaluate_demo(models: dict, heldout: str | Path, start: int = 12, num_frames
         prediction (pixels of the cube's frame-0 color); a frame where the prediction shows no
         such pixels counts the cube as not moved (its frame-0 position).
     """
+    import torch
     from tqdm import tqdm
 
     from contactflow.core.errors import FileFormatError, ValidationError
@@ -102,6 +106,9 @@ def evaluate_demo(models: dict, heldout: str | Path, start: int = 12, num_frames
                                                  flow_dir=None if flow_dir is None else str(flow_dir)))
     indices = [i for i, (_, s) in enumerate(data.windows) if s == start]
     names = [f"{n} [{d}]" for n in models for d in decodes] + ["copy frame 0"]
+    reference = next(iter(models.values()))
+    if vae_reference:
+        names.append("VAE round trip")
     per_clip, videos, skipped = [], {}, []
     for n_clip, index in enumerate(tqdm(indices, desc="evaluate", disable=not progress)):
         try:
@@ -126,6 +133,10 @@ def evaluate_demo(models: dict, heldout: str | Path, start: int = 12, num_frames
             for d in decodes:
                 preds[f"{name} [{d}]"] = m.render(latents, gt[0], d)[0]
         preds["copy frame 0"] = np.repeat(gt[:1], num_frames, axis=0)
+        if vae_reference:
+            clip = torch.from_numpy(gt.astype(np.float32) / 127.5 - 1.0).permute(3, 0, 1, 2)[None]
+            with torch.no_grad():
+                preds["VAE round trip"] = reference.render(reference.encode_video(clip.to(reference.device)), gt[0])[0]
         valid = ~agent[1:]
         row = {"episode_id": w["episode_id"], "start": w["start"]}
         p0 = np.argwhere(obj_masks[0]).mean(axis=0) if obj_masks[0].any() else None
@@ -214,6 +225,7 @@ def main(argv=None) -> int:
     e.add_argument("--start", type=int, default=12)
     e.add_argument("--decode", action="append", default=None, choices=("direct", "first_frame_residual"))
     e.add_argument("--strips", type=int, default=3, help="picture strips of the first n clips")
+    e.add_argument("--vae-reference", action="store_true", help="also score the VAE round trip of the truth")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     if args.cmd == "generate":
@@ -232,7 +244,7 @@ def main(argv=None) -> int:
         sources[name] = checkpoint_control_source(Path(path))
     decodes = tuple(args.decode or ("direct",))
     result = evaluate_demo(models, args.heldout, start=args.start, steps=args.steps, keep_videos=args.strips,
-                           decodes=decodes, control_sources=sources)
+                           decodes=decodes, control_sources=sources, vae_reference=args.vae_reference)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     for i, (eid, vids) in enumerate(result.pop("videos").items()):
