@@ -278,26 +278,64 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
         return {f"lat_{k}": v for k, v in load_file(str(path)).items()}
 
 
+def vae_fingerprint(vae) -> str:
+    """A short hash of a VAE's weights: precomputed latents are only valid for the VAE that made them."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for name, tensor in sorted(vae.state_dict().items()):
+        h.update(name.encode())
+        h.update(tensor.detach().to("cpu", torch.float32).contiguous().numpy().tobytes())
+    return h.hexdigest()[:16]
+
+
+def check_latents_vae(latents_dir: str | Path, vae) -> None:
+    """Raise unless the latents in ``latents_dir`` were encoded by ``vae`` (when the manifest says)."""
+    path = Path(latents_dir) / "manifest.json"
+    saved = json.loads(path.read_text()).get("vae") if path.is_file() else None
+    if saved is not None and saved != vae_fingerprint(vae):
+        raise FileFormatError(path, f"latents were encoded by another VAE (fingerprint {saved}, this model's VAE is "
+                                    f"{vae_fingerprint(vae)}): precompute them again into another folder")
+
+
 @torch.no_grad()
 def precompute_latents(model, dataset: ContactFlowClipDataset, out_dir: str | Path, progress: bool = True) -> Path:
     """Encode every window once with the frozen VAE into ``out_dir`` (one safetensors per window).
 
     The files hold ``latents`` and the first-frame conditioning latents of the model's scheme;
-    training with ``latents_dir=out_dir`` then skips the VAE.
+    training with ``latents_dir=out_dir`` then skips the VAE. ``manifest.json`` records the data
+    settings, the windows and the VAE's fingerprint. A folder whose manifest matches is reused as
+    it is; an interrupted run (``manifest.partial.json``) resumes, keeping the files it finished
+    (each written atomically); a folder made for other data or another VAE raises.
     """
     from safetensors.torch import save_file
     from tqdm import tqdm
 
+    from contactflow.core.atomic import atomic_path, atomic_write_bytes
+
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    expected = {**dataset._manifest(), "vae": vae_fingerprint(model.vae)}
+    names = [out / f"{i:07d}.safetensors" for i in range(len(dataset))]
+    done, partial = out / "manifest.json", out / "manifest.partial.json"
+    for path in (done, partial):
+        if path.is_file() and json.loads(path.read_text()) != expected:
+            raise FileFormatError(path, "this folder holds latents for other data settings, windows or another VAE: "
+                                        "use another folder or delete it")
+    if done.is_file() and all(n.is_file() for n in names):
+        return out
+    atomic_write_bytes(partial, json.dumps(expected).encode())
     saved_latents_dir = dataset._latents
     dataset._latents = None
     try:
-        for i in tqdm(range(len(dataset)), desc="encode latents", disable=not progress):
+        todo = [i for i, n in enumerate(names) if not n.is_file()]
+        for i in tqdm(todo, desc="encode latents", disable=not progress):
             item = dataset[i]
             cond = model.condition_latents(item["video"][None].to(model.device))
-            save_file({k: v[0].cpu().contiguous() for k, v in cond.items()}, str(out / f"{i:07d}.safetensors"))
+            with atomic_path(names[i]) as tmp:
+                save_file({k: v[0].cpu().contiguous() for k, v in cond.items()}, str(tmp))
     finally:
         dataset._latents = saved_latents_dir
-    (out / "manifest.json").write_text(json.dumps(dataset._manifest()))
+    atomic_write_bytes(done, json.dumps(expected).encode())
+    partial.unlink(missing_ok=True)
     return out

@@ -23,7 +23,7 @@ import torch
 from contactflow.core.errors import FileFormatError, ValidationError
 from contactflow.model.configuration_contactflow import check_clip_size, get_preset
 from contactflow.model.configuration_train import TrainConfig
-from contactflow.model.dataset import ContactFlowClipDataset
+from contactflow.model.dataset import ContactFlowClipDataset, check_latents_vae
 from contactflow.model.world_model import ContactFlowWorldModel
 
 LOG_NAME = "train_log.jsonl"
@@ -221,6 +221,8 @@ def train(config: TrainConfig, progress: bool = True) -> dict:
         kwargs_handlers=[DistributedDataParallelKwargs(find_unused_parameters=preset.two_experts)])
     set_seed(config.seed)
     model = load_model(config)
+    if d.latents_dir is not None:
+        check_latents_vae(d.latents_dir, model.vae)
     if config.lora_rank > 0:
         model.add_lora(config.lora_rank, config.lora_alpha)
     model.to(accelerator.device)
