@@ -129,6 +129,25 @@ def load_object(client: int, spec: ObjectSpec, position, yaw: float, scale: floa
     return p.createMultiBody(0.1, col, vis, list(position), quat, physicsClientId=client)
 
 
+def mesh_file_frame(spec: ObjectSpec, scale: float) -> tuple[np.ndarray, float]:
+    """How the file at ``spec.description_path`` sits in the loaded body's link frame.
+
+    Returns ``(T_link_file, file_scale)``: a point ``q`` of the file, multiplied by ``file_scale``
+    and moved by ``T_link_file``, is where that surface point is in the link frame. URDFs are
+    loaded as they are (identity, ``globalScaling``); bare meshes are scaled by
+    ``spec.mesh_scale x scale`` and shifted so that their bounding-box center is the link origin
+    (see :func:`load_object`).
+    """
+    if spec.urdf is not None:
+        return np.eye(4), float(scale)
+    import trimesh
+
+    s = spec.mesh_scale * float(scale)
+    T = np.eye(4)
+    T[:3, 3] = -(trimesh.load(spec.description_path, force="mesh").bounds.mean(axis=0) * s)
+    return T, float(s)
+
+
 def _primitive_mesh(geom_type: int, dims, filename: bytes, mesh_scale):
     """A trimesh of one pybullet visual/collision shape in its own local frame."""
     import pybullet as p

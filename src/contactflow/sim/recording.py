@@ -98,6 +98,14 @@ class FrameRecorder:
                           np.stack(self.ee_pose))
 
     def object_tracks(self) -> dict[str, ObjectTrack]:
+        """One ObjectTrack per object; its poses are those of the frame of its ``mesh_path`` file.
+
+        For URDFs that is the link frame; a bare mesh (the toys) is recentered when loaded, so its
+        poses are ``T_world_link @ T_link_file`` and its ``mesh_scale`` the scale the file was
+        loaded with: posing the file's vertices by the track lands them on the rendered object.
+        """
+        from contactflow.core.transforms import compose
+        from contactflow.sim.objects import mesh_file_frame
         from contactflow.sim.scene import FIRST_DISTRACTOR_ID, OBJECT_ID
 
         out = {}
@@ -105,6 +113,8 @@ class FrameRecorder:
             key = o.spec.name if o is self.scene.target else o.label.split("/", 1)[1]
             seg_id = OBJECT_ID if o is self.scene.target else FIRST_DISTRACTOR_ID + i - 1
             extents = np.ptp(np.asarray(o.mesh.vertices), axis=0)
-            out[key] = ObjectTrack(key, np.stack(self.object_poses[o.label]), o.spec.description_path, o.scale,
+            T_link_file, file_scale = mesh_file_frame(o.spec, o.scale)
+            poses = np.stack([compose(T, T_link_file) for T in self.object_poses[o.label]])
+            out[key] = ObjectTrack(key, poses, o.spec.description_path, file_scale,
                                    seg_id if self.record_segmentation else None, extents)
         return out

@@ -167,7 +167,8 @@ def simulate_episode(config: SimConfig, seed: int, episode_id: str | None = None
         "lighting": {"direction": list(lighting.direction), "ambient": lighting.ambient,
                      "diffuse": lighting.diffuse, "specular": lighting.specular},
         "finger_links": [list(g.links_of_finger(i)) for i in range(len(g.finger_links))],
-        "object_frame": "URDF link frame of the object (mesh_path); poses are T_world_link",
+        "object_frame": "the frame of each object's mesh_path file (URDF: its link frame; bare mesh: the file's "
+                        "coordinates times mesh_scale); poses are T_world_object",
         "config": config.to_dict(),
     }
     return Episode(
