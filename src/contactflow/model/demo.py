@@ -57,7 +57,7 @@ def object_centroid_from_color(frame: np.ndarray, color: np.ndarray, tolerance: 
 
 
 def evaluate_demo(models: dict, heldout: str | Path, start: int = 12, num_frames: int = 17, steps: int = 20,
-                  seed: int = 0, progress: bool = True, keep_videos: int = 0,
+                  seed: int = 0, guidance: float = 1.0, progress: bool = True, keep_videos: int = 0,
                   decodes: tuple[str, ...] = ("direct",), control_sources: dict | None = None,
                   flow_dir: str | Path | None = None, vae_reference: bool = False) -> dict:
     """Score models on held-out episodes against the ground truth (frames 1 .. T-1 of one window).
@@ -67,6 +67,7 @@ def evaluate_demo(models: dict, heldout: str | Path, start: int = 12, num_frames
             ground-truth contact flow); ``"copy frame 0"`` is always added as a baseline.
         heldout: LeRobot dataset of held-out episodes (targets differ from training).
         start: first frame of the window scored in every episode.
+        guidance: classifier-free guidance on the control (1 = none; see ``imagine``).
         decodes: ``imagine`` decode modes to score (each model appears once per mode, named
             ``"<name> [<mode>]"``).
         control_sources: model name -> ``ClipDataConfig.control_source`` it was trained with
@@ -129,7 +130,7 @@ def evaluate_demo(models: dict, heldout: str | Path, start: int = 12, num_frames
         sources = control_sources or {}
         for name, m in models.items():
             ctrl = silhouette_control(agent) if sources.get(name) == "robot_silhouette" else control
-            latents = m.imagine(gt[0], ctrl, steps=steps, seed=seed, return_latents=True)
+            latents = m.imagine(gt[0], ctrl, steps=steps, seed=seed, guidance=guidance, return_latents=True)
             for d in decodes:
                 preds[f"{name} [{d}]"] = m.render(latents, gt[0], d)[0]
         preds["copy frame 0"] = np.repeat(gt[:1], num_frames, axis=0)
@@ -164,7 +165,7 @@ def evaluate_demo(models: dict, heldout: str | Path, start: int = 12, num_frames
         summary[name] = {k: float(np.nanmean(v)) for k, v in vals.items()}
         summary[name]["clips"] = len(per_clip)
     return {"per_model": summary, "per_clip": per_clip, "videos": videos, "skipped": skipped,
-            "settings": {"start": start, "num_frames": num_frames, "steps": steps, "seed": seed,
+            "settings": {"start": start, "num_frames": num_frames, "steps": steps, "seed": seed, "guidance": guidance,
                          "heldout": str(heldout), "contact_flow": "ground truth" if flow_dir is None
                          else f"extracted ({flow_dir})"}}
 
@@ -222,6 +223,7 @@ def main(argv=None) -> int:
     e.add_argument("--heldout", required=True)
     e.add_argument("--out", required=True, help="results directory (results.json, results.md, strips)")
     e.add_argument("--steps", type=int, default=20)
+    e.add_argument("--guidance", type=float, default=1.0, help="classifier-free guidance on the control")
     e.add_argument("--start", type=int, default=12)
     e.add_argument("--decode", action="append", default=None, choices=("direct", "first_frame_residual"))
     e.add_argument("--strips", type=int, default=3, help="picture strips of the first n clips")
@@ -243,7 +245,8 @@ def main(argv=None) -> int:
         models[name] = ContactFlowWorldModel.from_pretrained(path)
         sources[name] = checkpoint_control_source(Path(path))
     decodes = tuple(args.decode or ("direct",))
-    result = evaluate_demo(models, args.heldout, start=args.start, steps=args.steps, keep_videos=args.strips,
+    result = evaluate_demo(models, args.heldout, start=args.start, steps=args.steps, guidance=args.guidance,
+                           keep_videos=args.strips,
                            decodes=decodes, control_sources=sources, vae_reference=args.vae_reference)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
