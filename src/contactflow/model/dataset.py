@@ -293,9 +293,12 @@ def check_latents_vae(latents_dir: str | Path, vae) -> None:
     """Raise unless the latents in ``latents_dir`` were encoded by ``vae`` (when the manifest says)."""
     path = Path(latents_dir) / "manifest.json"
     saved = json.loads(path.read_text()).get("vae") if path.is_file() else None
-    if saved is not None and saved != vae_fingerprint(vae):
+    if saved is None:
+        return
+    mine = vae_fingerprint(vae)
+    if saved != mine:
         raise FileFormatError(path, f"latents were encoded by another VAE (fingerprint {saved}, this model's VAE is "
-                                    f"{vae_fingerprint(vae)}): precompute them again into another folder")
+                                    f"{mine}): precompute them again into another folder")
 
 
 @torch.no_grad()

@@ -101,13 +101,13 @@ def evaluate_demo(models: dict, heldout: str | Path, start: int = 12, num_frames
         silhouette_control,
     )
 
-    first = next(iter(models.values())).preset
+    reference = next(iter(models.values()))  # its preset sizes the clips, its VAE makes the reference row
+    first = reference.preset
     data = ContactFlowClipDataset(ClipDataConfig(source=str(heldout), num_frames=num_frames, window_stride=1,
                                                  height=first.height, width=first.width, cache_windows=False,
                                                  flow_dir=None if flow_dir is None else str(flow_dir)))
     indices = [i for i, (_, s) in enumerate(data.windows) if s == start]
     names = [f"{n} [{d}]" for n in models for d in decodes] + ["copy frame 0"]
-    reference = next(iter(models.values()))
     if vae_reference:
         names.append("VAE round trip")
     per_clip, videos, skipped = [], {}, []

@@ -117,11 +117,8 @@ def load_object(client: int, spec: ObjectSpec, position, yaw: float, scale: floa
     if spec.urdf is not None:
         return p.loadURDF(spec.description_path, list(position), quat, globalScaling=float(scale),
                           physicsClientId=client)
-    import trimesh
-
-    mesh = trimesh.load(spec.description_path, force="mesh")
-    s = spec.mesh_scale * float(scale)
-    center = -(mesh.bounds.mean(axis=0) * s)
+    T_link_file, s = mesh_file_frame(spec, scale)
+    center = T_link_file[:3, 3]
     col = p.createCollisionShape(p.GEOM_MESH, fileName=spec.description_path, meshScale=[s] * 3,
                                  collisionFramePosition=center.tolist(), physicsClientId=client)
     vis = p.createVisualShape(p.GEOM_MESH, fileName=spec.description_path, meshScale=[s] * 3,
