@@ -72,3 +72,39 @@ def test_first_frame_residual_decoding_reproduces_a_static_scene_exactly(model):
     assert np.abs(out.astype(int) - frame[None].astype(int)).max() <= 1
     direct = model.render(latents, frame, "direct")[0]
     assert np.abs(direct.astype(int) - frame[None].astype(int)).max() > 10  # a random VAE is far from it
+
+
+def test_first_frame_composite_keeps_the_real_frame_where_nothing_moves(model):
+    import torch
+
+    frame = _frame(5)
+    static = torch.from_numpy(frame.astype(np.float32) / 127.5 - 1.0).permute(2, 0, 1)[None, :, None]
+    latents = model.encode_video(static.expand(1, -1, T, -1, -1).contiguous())
+    out = model.render(latents, frame, "first_frame_composite")[0]
+    assert np.abs(out.astype(int) - frame[None].astype(int)).max() <= 1  # no change predicted: the real frame
+    sampled = model.imagine(frame, _flow(), steps=2, seed=0, decode="first_frame_composite")
+    assert sampled.shape == (T, H, W, 3) and sampled.dtype == np.uint8
+
+
+def test_composite_takes_the_prediction_where_it_changes_and_grows_the_gate():
+    import torch
+
+    from contactflow.core.errors import ValidationError
+    from contactflow.model.world_model import composite_with_first_frame
+
+    frame = torch.full((1, 3, 1, 16, 16), -0.5)
+    static = torch.full((1, 3, 5, 16, 16), -0.45)  # the VAE's own (imperfect) rendering of "nothing moved"
+    video = static.clone().repeat(2, 1, 1, 1, 1)
+    video[:, :, 2:, 6:10, 6:10] = 0.9  # a moving object in frames 2..4
+    out = composite_with_first_frame(video, static, frame, gate=(0.05, 0.15), grow=2)
+    assert out.shape == video.shape
+    assert torch.allclose(out[:, :, :2], frame.expand(2, 3, 2, 16, 16))  # no change: the real frame, not the VAE's
+    assert torch.allclose(out[:, :, 2:, 6:10, 6:10], video[:, :, 2:, 6:10, 6:10])  # the change comes through
+    assert torch.allclose(out[:, :, 2:, 7, 5], video[:, :, 2:, 7, 5])  # next to it too (grown gate) ...
+    fade = torch.tensor(2 / 3 * -0.45 + 1 / 3 * -0.5)  # 2 px away the 3x3 mean fades the gate to 2/3
+    assert torch.allclose(out[:, :, 2:, 7, 4], fade)
+    assert torch.allclose(out[:, :, 2:, 0, 0], frame[:, :, 0, 0, 0, None].expand(2, 3, 3))  # far away: the frame
+    half = composite_with_first_frame(video.clamp(max=-0.45 + 0.2), static, frame, gate=(0.05, 0.15), grow=0)
+    assert torch.allclose(half[:, :, 2:, 8, 8], torch.tensor(0.5 * -0.25 + 0.5 * -0.5))  # change 0.1: gate 0.5
+    with pytest.raises(ValidationError, match="low < high"):
+        composite_with_first_frame(video, static, frame, gate=(0.2, 0.1))

@@ -31,6 +31,8 @@ def register(subparsers) -> None:
     p.add_argument("--guidance", type=float, default=1.0, help="classifier-free guidance on the control")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--splat-radius", type=int, default=0)
+    p.add_argument("--decode", default="direct", choices=("direct", "first_frame_residual", "first_frame_composite"),
+                   help="how latents become frames (see ContactFlowWorldModel.imagine; default direct)")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=run)
@@ -101,7 +103,7 @@ def run(args) -> int:
     cam = cam.resized(rw, rh).cropped(left, top, W, H)
     first = resize_crop_rgb(first_src, rw, rh, left, top, W, H)
     video = model.imagine(first, flow, prompt=args.prompt, steps=args.steps, guidance=args.guidance, seed=args.seed,
-                          camera=cam, splat_radius=args.splat_radius)
+                          camera=cam, splat_radius=args.splat_radius, decode=args.decode)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     fps = flow.fps
@@ -114,7 +116,7 @@ def run(args) -> int:
     write_video(out / "side_by_side.mp4", side_by_side(*tiles, labels=labels), fps)
     summary = {"imagined": str(out / "imagined.mp4"), "side_by_side": str(out / "side_by_side.mp4"),
                "frames": int(video.shape[0]), "height": H, "width": W, "preset": preset.name,
-               "steps": args.steps, "guidance": args.guidance, "seed": args.seed}
+               "steps": args.steps, "guidance": args.guidance, "seed": args.seed, "decode": args.decode}
     (out / "imagine.json").write_text(json.dumps(summary, indent=2))
     print(json.dumps(summary) if args.json else f"wrote {summary['imagined']} and {summary['side_by_side']}")
     return 0

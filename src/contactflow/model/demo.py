@@ -207,6 +207,8 @@ def main(argv=None) -> int:
 
     import torch
 
+    from contactflow.model.world_model import DECODE_MODES
+
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd", required=True)
     g = sub.add_parser("generate", help="simulate demo episodes into a LeRobot dataset")
@@ -225,7 +227,7 @@ def main(argv=None) -> int:
     e.add_argument("--steps", type=int, default=20)
     e.add_argument("--guidance", type=float, default=1.0, help="classifier-free guidance on the control")
     e.add_argument("--start", type=int, default=12)
-    e.add_argument("--decode", action="append", default=None, choices=("direct", "first_frame_residual"))
+    e.add_argument("--decode", action="append", default=None, choices=DECODE_MODES)
     e.add_argument("--strips", type=int, default=3, help="picture strips of the first n clips")
     e.add_argument("--vae-reference", action="store_true", help="also score the VAE round trip of the truth")
     args = p.parse_args(argv)

@@ -542,13 +542,19 @@ class ContactFlowWorldModel:
                 paper's setting). The reference is the round trip of the whole static clip, not
                 ``z0`` repeated: a causal Wan VAE codes the same content differently in frame 0
                 (one frame) and in later latent frames (four frames each).
+                ``"first_frame_composite"``: the real first frame where the model shows no change
+                and the direct decoding where it does; the change is the model's own,
+                ``|D(z) - D(E(S))|`` (no ground truth), turned into a soft gate between
+                ``COMPOSITE_GATE`` (fraction of full intensity) and grown by ``COMPOSITE_GROW``
+                pixels (see :func:`composite_with_first_frame`). Like pasting back the unmasked
+                region in inpainting, except the model predicts the mask; for weak VAEs whose
+                reconstruction of a static background is the error floor (not the paper's setting).
 
         Returns:
             (T, H, W, 3) uint8, or (K, T, H, W, 3) for a list / 5-D control.
         """
 
-        if decode not in ("direct", "first_frame_residual"):
-            raise ValidationError("decode", "'direct' or 'first_frame_residual'", repr(decode))
+        check_decode_mode(decode)
         first = np.asarray(first_frame)
         if first.ndim != 3 or first.shape[2] != 3:
             raise ValidationError("first_frame", "an (H, W, 3) image", f"shape {first.shape}")
@@ -586,19 +592,21 @@ class ContactFlowWorldModel:
         """Decode sampled latents (K, z, T', H', W') into (K, T, H, W, 3) uint8 frames.
 
         Args:
-            first_frame: (H, W, 3) uint8, the real first frame (used by ``"first_frame_residual"``).
-            decode: ``"direct"`` or ``"first_frame_residual"`` (see :meth:`imagine`).
+            first_frame: (H, W, 3) uint8, the real first frame (used by the ``"first_frame_*"`` modes).
+            decode: one of ``DECODE_MODES`` (see :meth:`imagine`).
         """
-        if decode not in ("direct", "first_frame_residual"):
-            raise ValidationError("decode", "'direct' or 'first_frame_residual'", repr(decode))
+        check_decode_mode(decode)
         video = self.decode_latents(latents)  # (K, 3, T, H, W)
-        if decode == "first_frame_residual":
+        if decode != "direct":
             frame = torch.from_numpy(np.asarray(first_frame).astype(np.float32) / 127.5 - 1.0)
             frame = frame.permute(2, 0, 1)[None, :, None].to(video.device)
             static_clip = frame.expand(1, -1, video.shape[2], -1, -1).contiguous()
             with torch.no_grad():
                 static = self.decode_latents(self.encode_video(static_clip))
-            video = (frame + video - static).clamp(-1.0, 1.0)
+            if decode == "first_frame_residual":
+                video = (frame + video - static).clamp(-1.0, 1.0)
+            else:
+                video = composite_with_first_frame(video, static, frame)
         return ((video + 1.0) * 127.5).round().clamp(0, 255).to(torch.uint8).permute(0, 2, 3, 4, 1).cpu().numpy()
 
     def control_video(self, contact_flow, height: int, width: int, camera=None, splat_radius: int = 0) -> torch.Tensor:
@@ -628,6 +636,49 @@ class ContactFlowWorldModel:
             raise ValidationError("contact_flow", "candidates with one frame count", f"frame counts {sorted(T)}")
         control = torch.from_numpy(np.concatenate(videos, 0)).permute(0, 2, 1, 3, 4).contiguous()
         return control
+
+
+DECODE_MODES = ("direct", "first_frame_residual", "first_frame_composite")
+COMPOSITE_GATE = (0.05, 0.15)  # change (fraction of full intensity) where the gate opens / is fully open
+COMPOSITE_GROW = 2  # pixels the gate is grown by (max filter), then smoothed (3x3 mean)
+
+
+def check_decode_mode(decode: str) -> None:
+    if decode not in DECODE_MODES:
+        raise ValidationError("decode", " or ".join(repr(m) for m in DECODE_MODES), repr(decode))
+
+
+def composite_with_first_frame(video: torch.Tensor, static: torch.Tensor, frame: torch.Tensor,
+                               gate: tuple[float, float] = COMPOSITE_GATE, grow: int = COMPOSITE_GROW) -> torch.Tensor:
+    """Blend the real first frame into a decoded video wherever the video shows no change.
+
+    Args:
+        video: (K, 3, T, H, W) decoded prediction in [-1, 1].
+        static: (1, 3, T, H, W) decoding of the static clip (the first frame repeated), the VAE's
+            own rendering of "nothing moved".
+        frame: (1, 3, 1, H, W) the real first frame in [-1, 1].
+        gate: the change ``max_c |video - static| / 2`` (so 1 = full intensity range) at which the
+            gate starts to open and at which it is fully open; linear in between.
+        grow: the gate is dilated by this many pixels (so the edges of a moving object, where the
+            change fades, come from the prediction) and smoothed with a 3x3 mean.
+
+    Returns:
+        (K, 3, T, H, W): ``g * video + (1 - g) * frame``.
+    """
+    import torch.nn.functional as F
+
+    low, high = gate
+    if not 0.0 <= low < high:
+        raise ValidationError("gate", "0 <= low < high", f"{gate}")
+    change = (video - static).abs().amax(1, keepdim=True) / 2.0
+    g = ((change - low) / (high - low)).clamp(0.0, 1.0)
+    K, _, T, H, W = g.shape
+    g = g.permute(0, 2, 1, 3, 4).reshape(K * T, 1, H, W)
+    if grow > 0:
+        g = F.max_pool2d(g, 2 * grow + 1, stride=1, padding=grow)
+    g = F.avg_pool2d(g, 3, stride=1, padding=1, count_include_pad=False)
+    g = g.reshape(K, T, 1, H, W).permute(0, 2, 1, 3, 4)
+    return g * video + (1.0 - g) * frame
 
 
 def _check_backbone(preset: ModelPreset, transformer, source) -> None:
