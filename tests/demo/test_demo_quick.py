@@ -38,6 +38,9 @@ def test_quick_demo_report_comes_from_the_run(tmp_path, tiny_models):
         assert len(a["rollouts"][emb]["per_clip"]) == 1
         assert a["extraction"][emb]["episodes"] == 1
         assert 0.0 <= a["extraction"][emb]["f1_at_1cm"] <= 1.0
+        # every model is scored once per decoding (default: direct and first-frame composite)
+        assert {"contact flow [direct]", "contact flow [first_frame_composite]",
+                "first frame only [first_frame_composite]"} <= set(a["rollouts"][emb]["per_model"])
     # the numbers change with the seed: they are measured, not fixed
     pa = a["rollouts"]["panda"]["per_model"]["copy frame 0"]["psnr_masked"]
     pb = b["rollouts"]["panda"]["per_model"]["copy frame 0"]["psnr_masked"]
@@ -50,3 +53,10 @@ def test_demo_refuses_a_foreign_output_folder(tmp_path, tiny_models):
     with pytest.raises(ValidationError, match="--out"):
         run_demo(DemoConfig(out=tmp_path, quick=True, progress=False, models_dir=tiny_models))
     assert (tmp_path / "mine.txt").read_text() == "precious"
+
+
+def test_demo_config_refuses_unknown_decodings():
+    with pytest.raises(ValidationError, match="decodes"):
+        DemoConfig(decodes=("direct", "sharpest"))
+    with pytest.raises(ValidationError, match="decodes"):
+        DemoConfig(decodes=())

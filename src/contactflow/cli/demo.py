@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+from contactflow.model.configuration_contactflow import DECODE_MODES
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("demo", help="simulate, extract, imagine, evaluate: the whole pipeline with a report",
@@ -13,6 +15,9 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0, help="held-out scene seed (default 0)")
     p.add_argument("--episodes", type=int, default=None, help="held-out episodes per embodiment")
     p.add_argument("--steps", type=int, default=None, help="world-model sampling steps")
+    p.add_argument("--decode", action="append", default=None,
+                   choices=DECODE_MODES,
+                   help="decoding(s) scored, repeatable (default: direct and first_frame_composite)")
     p.add_argument("--json", action="store_true", help="print report.json to stdout")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
@@ -22,7 +27,8 @@ def run(args) -> int:
     from contactflow.demo import DemoConfig, run_demo
 
     config = DemoConfig(out=args.out, quick=args.quick, seed=args.seed, episodes_per_embodiment=args.episodes,
-                        imagine_steps=args.steps, progress=not args.no_progress)
+                        imagine_steps=args.steps, progress=not args.no_progress,
+                        **({"decodes": tuple(args.decode)} if args.decode else {}))
     report = run_demo(config)
     if args.json:
         print(json.dumps(report, indent=2))

@@ -11,6 +11,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from contactflow.model.configuration_contactflow import DECODE_MODES
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("imagine", help="imagine a rollout from a first frame and a contact flow",
@@ -31,7 +33,7 @@ def register(subparsers) -> None:
     p.add_argument("--guidance", type=float, default=1.0, help="classifier-free guidance on the control")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--splat-radius", type=int, default=0)
-    p.add_argument("--decode", default="direct", choices=("direct", "first_frame_residual", "first_frame_composite"),
+    p.add_argument("--decode", default="direct", choices=DECODE_MODES,
                    help="how latents become frames (see ContactFlowWorldModel.imagine; default direct)")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--json", action="store_true")

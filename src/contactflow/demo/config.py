@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from contactflow.core.errors import ValidationError
+from contactflow.model.configuration_contactflow import DECODE_MODES
 
 HELDOUT_SEED_BASE = 1_000_000
 """Held-out scene seeds start here; the demo models were trained on seeds below 10,000."""
@@ -29,6 +30,8 @@ class DemoConfig:
         models_dir: folder holding the demo checkpoints (default: the committed ones in
             ``contactflow/assets/models``).
         model_names: report label -> checkpoint folder name inside ``models_dir``.
+        decodes: how imagined latents become frames, each scored as its own row
+            (``ContactFlowWorldModel.DECODE_MODES``; sampling is shared, only decoding repeats).
     """
 
     out: Path = Path("runs/demo")
@@ -44,6 +47,7 @@ class DemoConfig:
     model_names: dict = field(default_factory=lambda: {"contact flow": "demo_contactflow",
                                                         "robot silhouette": "demo_silhouette",
                                                         "first frame only": "demo_no_control"})
+    decodes: tuple[str, ...] = ("direct", "first_frame_composite")
 
     def __post_init__(self):
         self.out = Path(self.out)
@@ -53,6 +57,8 @@ class DemoConfig:
             self.imagine_steps = 8 if self.quick else 20
         if self.episodes_per_embodiment < 1:
             raise ValidationError("episodes_per_embodiment", "at least 1", repr(self.episodes_per_embodiment))
+        if not self.decodes or any(d not in DECODE_MODES for d in self.decodes):
+            raise ValidationError("decodes", f"one or more of {DECODE_MODES}", repr(self.decodes))
         if not self.embodiments:
             raise ValidationError("embodiments", "at least one embodiment", "()")
 

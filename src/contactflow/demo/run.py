@@ -173,7 +173,7 @@ def run_demo(config: DemoConfig) -> dict:
         t0 = time.perf_counter()
         result = evaluate_demo(models, model_data, start=window["start"], num_frames=window["num_frames"],
                                steps=config.imagine_steps, seed=config.seed, progress=config.progress,
-                               keep_videos=config.videos, control_sources=sources,
+                               keep_videos=config.videos, control_sources=sources, decodes=tuple(config.decodes),
                                flow_dir=out / "extraction" / emb / "flows")
         clips += _clip_entries(emb, result, 8.0)
         result.pop("videos", None)
@@ -194,7 +194,8 @@ def run_demo(config: DemoConfig) -> dict:
     report = {
         "settings": {"quick": config.quick, "seed": config.seed, "episodes_per_embodiment":
                      config.episodes_per_embodiment, "embodiments": list(config.embodiments),
-                     "imagine_steps": config.imagine_steps, "model_resolution": [preset.width, preset.height],
+                     "imagine_steps": config.imagine_steps, "decodes": list(config.decodes),
+                     "model_resolution": [preset.width, preset.height],
                      "extraction_resolution": list(config.extraction_size), "window": window,
                      "seeds": [config.heldout_seed(i) for i in range(config.episodes_per_embodiment)]},
         "extraction": extraction,

@@ -27,6 +27,9 @@ from typing import ClassVar
 
 from contactflow.core.errors import ValidationError
 
+# how sampled latents become frames (ContactFlowWorldModel.render / imagine)
+DECODE_MODES = ("direct", "first_frame_residual", "first_frame_composite")
+
 VARIANTS = ("controlnet", "vace")
 CONDITIONINGS = ("ti2v", "i2v", "vace")
 

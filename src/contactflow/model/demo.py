@@ -207,7 +207,7 @@ def main(argv=None) -> int:
 
     import torch
 
-    from contactflow.model.world_model import DECODE_MODES
+    from contactflow.model.configuration_contactflow import DECODE_MODES
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd", required=True)

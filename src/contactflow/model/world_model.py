@@ -24,7 +24,7 @@ import torch
 from contactflow.core.errors import FileFormatError, MissingWeightsError, ValidationError
 from contactflow.model import flow_matching as fm
 from contactflow.model.backbone import vace_forward, wan_forward
-from contactflow.model.configuration_contactflow import ModelPreset, check_clip_size, get_preset
+from contactflow.model.configuration_contactflow import DECODE_MODES, ModelPreset, check_clip_size, get_preset
 from contactflow.model.loss import latent_weights, masked_mse, pixel_weights
 
 FORMAT_VERSION = 1
@@ -638,7 +638,6 @@ class ContactFlowWorldModel:
         return control
 
 
-DECODE_MODES = ("direct", "first_frame_residual", "first_frame_composite")
 COMPOSITE_GATE = (0.05, 0.15)  # change (fraction of full intensity) where the gate opens / is fully open
 COMPOSITE_GROW = 2  # pixels the gate is grown by (max filter), then smoothed (3x3 mean)
 
