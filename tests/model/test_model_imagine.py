@@ -108,3 +108,15 @@ def test_composite_takes_the_prediction_where_it_changes_and_grows_the_gate():
     assert torch.allclose(half[:, :, 2:, 8, 8], torch.tensor(0.5 * -0.25 + 0.5 * -0.5))  # change 0.1: gate 0.5
     with pytest.raises(ValidationError, match="low < high"):
         composite_with_first_frame(video, static, frame, gate=(0.2, 0.1))
+
+
+def test_render_modes_decodes_once_and_matches_render(model):
+    frame = _frame(6)
+    latents = model.imagine(frame, _flow(), steps=2, seed=1, return_latents=True)
+    modes = ("direct", "first_frame_residual", "first_frame_composite")
+    static = model.static_reference(frame, T)
+    together = model.render_modes(latents, frame, modes, static)
+    assert set(together) == set(modes)
+    for d in modes:
+        assert np.array_equal(together[d], model.render(latents, frame, d))  # same as one at a time
+    assert not np.array_equal(together["direct"], together["first_frame_composite"])

@@ -99,6 +99,7 @@ def evaluate_demo(models: dict, heldout: str | Path, start: int = 12, num_frames
         resize_crop_mask,
         resize_plan,
         silhouette_control,
+        vae_fingerprint,
     )
 
     reference = next(iter(models.values()))  # its preset sizes the clips, its VAE makes the reference row
@@ -107,6 +108,7 @@ def evaluate_demo(models: dict, heldout: str | Path, start: int = 12, num_frames
                                                  height=first.height, width=first.width, cache_windows=False,
                                                  flow_dir=None if flow_dir is None else str(flow_dir)))
     indices = [i for i, (_, s) in enumerate(data.windows) if s == start]
+    vae_keys = {name: vae_fingerprint(m.vae) for name, m in models.items()}
     names = [f"{n} [{d}]" for n in models for d in decodes] + ["copy frame 0"]
     if vae_reference:
         names.append("VAE round trip")
@@ -126,13 +128,19 @@ def evaluate_demo(models: dict, heldout: str | Path, start: int = 12, num_frames
                                                first.width, first.height)
                               for t in range(w["start"], w["start"] + num_frames)])
         color = gt[0][obj_masks[0]].mean(axis=0) if obj_masks[0].any() else None
-        preds = {}
+        preds, statics = {}, {}
         sources = control_sources or {}
         for name, m in models.items():
             ctrl = silhouette_control(agent) if sources.get(name) == "robot_silhouette" else control
             latents = m.imagine(gt[0], ctrl, steps=steps, seed=seed, guidance=guidance, return_latents=True)
-            for d in decodes:
-                preds[f"{name} [{d}]"] = m.render(latents, gt[0], d)[0]
+            static = None
+            if any(d != "direct" for d in decodes):  # models that share a VAE share its static reference
+                key = vae_keys[name]
+                if key not in statics:
+                    statics[key] = m.static_reference(gt[0], num_frames)
+                static = statics[key]
+            for d, frames in m.render_modes(latents, gt[0], tuple(decodes), static).items():
+                preds[f"{name} [{d}]"] = frames[0]
         preds["copy frame 0"] = np.repeat(gt[:1], num_frames, axis=0)
         if vae_reference:
             clip = torch.from_numpy(gt.astype(np.float32) / 127.5 - 1.0).permute(3, 0, 1, 2)[None]

@@ -588,26 +588,45 @@ class ContactFlowWorldModel:
         return frames if batched else frames[0]
 
     @torch.no_grad()
-    def render(self, latents: torch.Tensor, first_frame: np.ndarray, decode: str = "direct") -> np.ndarray:
+    def render(self, latents: torch.Tensor, first_frame: np.ndarray, decode: str = "direct",
+               static: torch.Tensor | None = None) -> np.ndarray:
         """Decode sampled latents (K, z, T', H', W') into (K, T, H, W, 3) uint8 frames.
 
         Args:
             first_frame: (H, W, 3) uint8, the real first frame (used by the ``"first_frame_*"`` modes).
             decode: one of ``DECODE_MODES`` (see :meth:`imagine`).
+            static: :meth:`static_reference` of ``first_frame``, when already computed.
         """
-        check_decode_mode(decode)
+        return self.render_modes(latents, first_frame, (decode,), static)[decode]
+
+    def render_modes(self, latents: torch.Tensor, first_frame: np.ndarray, decodes: tuple[str, ...],
+                     static: torch.Tensor | None = None) -> dict:
+        """:meth:`render` under several decodings: the latents are decoded once, the static
+        reference (``"first_frame_*"`` modes) computed once or passed in; ``{mode: frames}``."""
+        for d in decodes:
+            check_decode_mode(d)
         video = self.decode_latents(latents)  # (K, 3, T, H, W)
-        if decode != "direct":
-            frame = torch.from_numpy(np.asarray(first_frame).astype(np.float32) / 127.5 - 1.0)
-            frame = frame.permute(2, 0, 1)[None, :, None].to(video.device)
-            static_clip = frame.expand(1, -1, video.shape[2], -1, -1).contiguous()
-            with torch.no_grad():
-                static = self.decode_latents(self.encode_video(static_clip))
-            if decode == "first_frame_residual":
-                video = (frame + video - static).clamp(-1.0, 1.0)
-            else:
-                video = composite_with_first_frame(video, static, frame)
-        return ((video + 1.0) * 127.5).round().clamp(0, 255).to(torch.uint8).permute(0, 2, 3, 4, 1).cpu().numpy()
+        out = {}
+        for d in decodes:
+            v = video
+            if d != "direct":
+                frame = _frame_tensor(first_frame).to(video.device)
+                if static is None:
+                    static = self.static_reference(first_frame, video.shape[2])
+                static = static.to(video.device)
+                if d == "first_frame_residual":
+                    v = (frame + video - static).clamp(-1.0, 1.0)
+                else:
+                    v = composite_with_first_frame(video, static, frame)
+            out[d] = ((v + 1.0) * 127.5).round().clamp(0, 255).to(torch.uint8).permute(0, 2, 3, 4, 1).cpu().numpy()
+        return out
+
+    @torch.no_grad()
+    def static_reference(self, first_frame: np.ndarray, num_frames: int) -> torch.Tensor:
+        """``D(E(S))``, (1, 3, T, H, W) in [-1, 1]: the VAE's rendering of the static clip ``S`` that
+        repeats ``first_frame`` for ``num_frames`` frames (what "nothing moved" decodes to)."""
+        frame = _frame_tensor(first_frame).to(self.device)
+        return self.decode_latents(self.encode_video(frame.expand(1, -1, num_frames, -1, -1).contiguous()))
 
     def control_video(self, contact_flow, height: int, width: int, camera=None, splat_radius: int = 0) -> torch.Tensor:
         """(K, 7, T, H, W) float32 control from ContactFlow(s) or a control array; checks the size."""
@@ -640,6 +659,12 @@ class ContactFlowWorldModel:
 
 COMPOSITE_GATE = (0.05, 0.15)  # change (fraction of full intensity) where the gate opens / is fully open
 COMPOSITE_GROW = 2  # pixels the gate is grown by (max filter), then smoothed (3x3 mean)
+
+
+def _frame_tensor(first_frame: np.ndarray) -> torch.Tensor:
+    """(H, W, 3) uint8 -> (1, 3, 1, H, W) float32 in [-1, 1]."""
+    frame = torch.from_numpy(np.asarray(first_frame).astype(np.float32) / 127.5 - 1.0)
+    return frame.permute(2, 0, 1)[None, :, None]
 
 
 def check_decode_mode(decode: str) -> None:
