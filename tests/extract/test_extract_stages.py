@@ -58,6 +58,14 @@ def test_alignment_search_recovers_a_known_offset(handmade_episode):
     assert (dy, dx) == (-2, 3) and iou == pytest.approx(1.0)
 
 
+def test_alignment_search_wider_than_a_tiny_image_does_not_crash():
+    tiny = np.zeros((3, 4), bool)
+    tiny[1, 1:3] = True
+    assert not shift_image(tiny, 3, 0, False).any() and not shift_image(tiny, 0, -4, False).any()
+    dy, dx, iou = align_to_mask(tiny, shift_image(tiny, 1, 1, False), 5)
+    assert (dy, dx) == (1, 1) and iou == pytest.approx(1.0)
+
+
 def test_front_finger_is_the_one_nearer_the_camera(handmade_episode):
     kin = episode_kinematics(handmade_episode.robot)
     st = handmade_episode.camera_stream()

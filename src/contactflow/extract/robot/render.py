@@ -61,6 +61,8 @@ def shift_image(img: np.ndarray, dy: int, dx: int, fill) -> np.ndarray:
     """``img`` moved by (dy, dx) pixels (content at (r, c) goes to (r + dy, c + dx))."""
     out = np.full_like(img, fill)
     H, W = img.shape[:2]
+    if abs(dy) >= H or abs(dx) >= W:
+        return out  # moved entirely off the image
     ys, yd = (slice(0, H - dy), slice(dy, H)) if dy >= 0 else (slice(-dy, H), slice(0, H + dy))
     xs, xd = (slice(0, W - dx), slice(dx, W)) if dx >= 0 else (slice(-dx, W), slice(0, W + dx))
     out[yd, xd] = img[ys, xs]
