@@ -108,7 +108,8 @@ def evaluate_demo(models: dict, heldout: str | Path, start: int = 12, num_frames
                                                  height=first.height, width=first.width, cache_windows=False,
                                                  flow_dir=None if flow_dir is None else str(flow_dir)))
     indices = [i for i, (_, s) in enumerate(data.windows) if s == start]
-    vae_keys = {name: vae_fingerprint(m.vae) for name, m in models.items()}
+    needs_static = any(d != "direct" for d in decodes)  # models that share a VAE share its static reference
+    vae_keys = {name: vae_fingerprint(m.vae) for name, m in models.items()} if needs_static else {}
     names = [f"{n} [{d}]" for n in models for d in decodes] + ["copy frame 0"]
     if vae_reference:
         names.append("VAE round trip")
@@ -134,7 +135,7 @@ def evaluate_demo(models: dict, heldout: str | Path, start: int = 12, num_frames
             ctrl = silhouette_control(agent) if sources.get(name) == "robot_silhouette" else control
             latents = m.imagine(gt[0], ctrl, steps=steps, seed=seed, guidance=guidance, return_latents=True)
             static = None
-            if any(d != "direct" for d in decodes):  # models that share a VAE share its static reference
+            if needs_static:
                 key = vae_keys[name]
                 if key not in statics:
                     statics[key] = m.static_reference(gt[0], num_frames)

@@ -599,6 +599,7 @@ class ContactFlowWorldModel:
         """
         return self.render_modes(latents, first_frame, (decode,), static)[decode]
 
+    @torch.no_grad()
     def render_modes(self, latents: torch.Tensor, first_frame: np.ndarray, decodes: tuple[str, ...],
                      static: torch.Tensor | None = None) -> dict:
         """:meth:`render` under several decodings: the latents are decoded once, the static
@@ -606,18 +607,19 @@ class ContactFlowWorldModel:
         for d in decodes:
             check_decode_mode(d)
         video = self.decode_latents(latents)  # (K, 3, T, H, W)
+        if any(d != "direct" for d in decodes):
+            frame = _frame_tensor(first_frame).to(video.device)
+            if static is None:
+                static = self.static_reference(first_frame, video.shape[2])
+            static = static.to(video.device)
         out = {}
         for d in decodes:
-            v = video
-            if d != "direct":
-                frame = _frame_tensor(first_frame).to(video.device)
-                if static is None:
-                    static = self.static_reference(first_frame, video.shape[2])
-                static = static.to(video.device)
-                if d == "first_frame_residual":
-                    v = (frame + video - static).clamp(-1.0, 1.0)
-                else:
-                    v = composite_with_first_frame(video, static, frame)
+            if d == "direct":
+                v = video
+            elif d == "first_frame_residual":
+                v = (frame + video - static).clamp(-1.0, 1.0)
+            else:
+                v = composite_with_first_frame(video, static, frame)
             out[d] = ((v + 1.0) * 127.5).round().clamp(0, 255).to(torch.uint8).permute(0, 2, 3, 4, 1).cpu().numpy()
         return out
 
