@@ -11,3 +11,6 @@ try:  # pragma: no cover - torch is a hard dependency, but keep collection robus
     torch.set_num_threads(1)
 except ImportError:
     pass
+
+# fixtures shared across test folders (tests/ is on the path: pyproject [tool.pytest.ini_options] pythonpath)
+pytest_plugins = ["synthetic_clips"]

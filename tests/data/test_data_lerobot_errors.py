@@ -8,8 +8,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
+from contactflow.core.atomic import OutputError
 from contactflow.core.errors import FileFormatError, ValidationError
-from contactflow.data.atomic import OutputError
 from contactflow.data.lerobot import DatasetExistsError, LeRobotDataset, LeRobotWriter, write_dataset
 
 EPISODES = "meta/episodes/chunk-000/file-000.parquet"

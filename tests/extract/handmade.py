@@ -16,7 +16,7 @@ from contactflow.core.flow import ContactFlow
 from contactflow.core.transforms import invert, make_pose, transform_points
 from contactflow.data.embodiments import EmbodimentSpec, GripperSpec, register_embodiment
 from contactflow.data.episode import CameraStream, Episode, ObjectTrack, RobotTrack
-from contactflow.extract.geometry.zbuffer import render_depth_ids
+from contactflow.geometry.zbuffer import render_depth_ids
 
 CUBE = 0.04
 FINGER = (0.02, 0.01, 0.05)  # x, y (thickness), z
@@ -88,7 +88,7 @@ def make_episode(folder: Path, name: str = "gantry", azimuth_deg: float = 35.0, 
                  start=(0.5, 0.0), goal=(0.5, 0.12), language: str = "pick up the red cube and move it",
                  episode_id: str = "handmade-0") -> Episode:
     spec = write_robot(folder, name)
-    from contactflow.extract.geometry.description import load_robot_model
+    from contactflow.geometry.description import load_robot_model
 
     model = load_robot_model(spec.description_file, "visual", 0.0)
     hand_pos, gap = trajectory(start, goal)
@@ -131,7 +131,7 @@ def make_episode(folder: Path, name: str = "gantry", azimuth_deg: float = 35.0, 
         for k, c in colors.items():
             rgb[t][seg[t] == k] = c
     # ground truth: cube surface samples within 5 mm of a finger while holding
-    from contactflow.extract.geometry.description import sample_surface
+    from contactflow.geometry.description import sample_surface
 
     cube_v, cube_f = _box((CUBE,) * 3, np.eye(4))
     samples = sample_surface(cube_v, cube_f, 6000, seed=1)

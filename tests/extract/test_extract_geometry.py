@@ -6,8 +6,8 @@ import pytest
 from contactflow.core.camera import Camera
 from contactflow.core.errors import FileFormatError, ValidationError
 from contactflow.core.transforms import pose_from_pos_quat
-from contactflow.extract.geometry.description import decimate_by_clustering, load_robot_model, sdf_to_urdf
-from contactflow.extract.geometry.zbuffer import render_depth_ids
+from contactflow.geometry.description import decimate_by_clustering, load_robot_model, sdf_to_urdf
+from contactflow.geometry.zbuffer import render_depth_ids
 
 pybullet = pytest.importorskip("pybullet")
 import pybullet_data  # noqa: E402

@@ -12,9 +12,9 @@ import handmade
 import numpy as np
 import pytest
 
+from contactflow.core.atomic import Manifest
 from contactflow.core.errors import ValidationError
 from contactflow.core.io import load_flow
-from contactflow.data.atomic import Manifest
 from contactflow.extract.robot.output import load_agent_masks
 from contactflow.extract.runner import ExtractJob, run_extraction
 

@@ -76,9 +76,9 @@ def test_agent_masks_are_the_rendered_hand(grasp_episode, tiny_mano, grasp_facts
 def test_estimated_hands_fitted_through_the_pointmap_give_the_same_contacts(grasp_episode, tiny_mano, grasp_facts):
     """hand_source='estimate': oracle 2D keypoints lifted through a rendered depth map, MANO fitted."""
     FAR_FRAMES, NUM_FRAMES = grasp_facts.far_frames, grasp_facts.num_frames
-    from contactflow.extract.geometry.zbuffer import render_depth_ids
     from contactflow.extract.human.mano import ManoLayer
     from contactflow.extract.human.pipeline import mano_from_track
+    from contactflow.geometry.zbuffer import render_depth_ids
 
     stream = grasp_episode.cameras["exterior"]
     cam = stream.camera
@@ -126,9 +126,9 @@ def test_left_hand_grasp_labels_the_left_fingers(grasp_episode_left, grasp_facts
 
 def _render_depth_and_segmentation(episode, mano, side="right"):
     """Depth + segmentation (1 = box, 2 = hand) of the scene rendered into its camera."""
-    from contactflow.extract.geometry.zbuffer import render_depth_ids
     from contactflow.extract.human.mano import ManoLayer
     from contactflow.extract.human.pipeline import mano_from_track
+    from contactflow.geometry.zbuffer import render_depth_ids
 
     stream = episode.cameras["exterior"]
     cam = stream.camera

@@ -10,8 +10,8 @@ from scipy.spatial.transform import Rotation
 
 from contactflow.core.camera import Camera
 from contactflow.core.transforms import make_pose
-from contactflow.extract.geometry.zbuffer import render_depth_ids
 from contactflow.extract.object_pose import ObjectModel, ObjectObservation, posed_points
+from contactflow.geometry.zbuffer import render_depth_ids
 
 OBJECT_RGB = np.array([200, 60, 40], np.uint8)
 BACKGROUND_RGB = np.array([110, 120, 115], np.uint8)

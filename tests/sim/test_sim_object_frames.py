@@ -12,7 +12,7 @@ def test_the_posed_mesh_file_lies_on_the_segmented_depth_points(obj):
     from scipy.spatial import cKDTree
 
     from contactflow.core.transforms import transform_points
-    from contactflow.extract.geometry.meshes import load_object_mesh
+    from contactflow.geometry.meshes import load_object_mesh
     from contactflow.sim.config import SimConfig
     from contactflow.sim.runner import simulate_episode
 

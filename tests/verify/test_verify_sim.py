@@ -4,7 +4,7 @@ simulator itself as the (perfect) world model the judge accepts the clean grasp.
 import numpy as np
 import pytest
 
-from contactflow.model.demo import demo_sim_config
+from contactflow.demo.scenes import demo_sim_config
 from contactflow.sim.runner import planned_trajectory, simulate_episode
 from contactflow.verify.sim import SimPlanPolicy, measure_verifier, sim_anticipator, sim_scene_observation
 

@@ -105,7 +105,7 @@ class SupportPlaneDetector3D:
         self.min_points = min_points
 
     def detect(self, frame: FrameObservation, nouns: list[str]) -> list[Box3D]:
-        from contactflow.extract.geometry.meshes import fit_box
+        from contactflow.geometry.meshes import fit_box
 
         if frame.pointmap is None:
             raise ValidationError("frame.pointmap", "a pointmap for the geometric detector", "None")

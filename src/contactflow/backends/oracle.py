@@ -74,8 +74,8 @@ class OracleDetector3D:
         return self._cache[key]
 
     def box_of(self, obj_name: str, frame: FrameObservation) -> Box3D | None:
-        from contactflow.extract.geometry.meshes import fit_box
         from contactflow.extract.scene_check import mesh_box
+        from contactflow.geometry.meshes import fit_box
 
         obj = self.episode.objects[obj_name]
         if obj.mesh_path and self._mesh_consistent(obj_name, frame.index):
@@ -92,8 +92,8 @@ class OracleDetector3D:
     def surface_of(self, obj_name: str, t: int, count: int = 4000) -> np.ndarray | None:
         """(count, 3) world-frame samples of the object's whole surface at frame t (from its mesh),
         or None when the dataset has no usable mesh."""
-        from contactflow.extract.geometry.description import sample_surface
-        from contactflow.extract.geometry.meshes import load_object_mesh
+        from contactflow.geometry.description import sample_surface
+        from contactflow.geometry.meshes import load_object_mesh
 
         obj = self.episode.objects[obj_name]
         if not obj.mesh_path or not self._mesh_consistent(obj_name, t):

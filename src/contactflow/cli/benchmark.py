@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import json
 
+from contactflow.cli.verbs import VERBS
+
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("benchmark", help="imagine a held-out dataset with world models and tabulate metrics",
+    p = subparsers.add_parser("benchmark", help=VERBS["benchmark"],
                               description=__doc__)
     p.add_argument("--model", action="append", required=True, metavar="NAME=CHECKPOINT",
                    help="a model to evaluate (repeatable); CHECKPOINT may be a committed demo model name")
@@ -28,8 +30,8 @@ def run(args) -> int:
     from pathlib import Path
 
     from contactflow.core.errors import ValidationError
-    from contactflow.demo.benchmark import run_benchmark
     from contactflow.demo.run import MODELS_DIR
+    from contactflow.evaluation.paper_table import run_benchmark
     from contactflow.metrics.evaluate import parse_metrics
 
     models = {}

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import json
 
+from contactflow.cli.verbs import VERBS
 from contactflow.model.configuration_contactflow import DECODE_MODES
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("demo", help="simulate, extract, imagine, evaluate: the whole pipeline with a report",
+    p = subparsers.add_parser("demo", help=VERBS["demo"],
                               description=__doc__)
     p.add_argument("--out", default="runs/demo", help="output folder (default runs/demo)")
     p.add_argument("--quick", action="store_true", help="the small version (a couple of minutes)")

@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from contactflow.cli.verbs import VERBS
 from contactflow.core.errors import ContactFlowError
 
 METRIC_WEIGHTS = {"lpips": ("torchvision_alexnet", "lpips_alex_lin"), "fid": ("inception_fid",),
@@ -15,7 +16,7 @@ METRIC_WEIGHTS = {"lpips": ("torchvision_alexnet", "lpips_alex_lin"), "fid": ("i
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
-        "evaluate", help="score predicted videos against ground truth",
+        "evaluate", help=VERBS["evaluate"],
         description="Score predicted clips against ground truth, paired by name. PSNR/SSIM/LPIPS/DreamSim are "
                     "computed on the valid region = NOT the agent mask (when --masks is given); FID and FVD on full "
                     "frames. Without --metrics, PSNR and SSIM always run and each network metric runs when its "

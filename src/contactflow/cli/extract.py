@@ -5,10 +5,12 @@ from __future__ import annotations
 import argparse
 import json
 
+from contactflow.cli.verbs import VERBS
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
-        "extract", help="extract contact flow, agent masks and QC records from a robot dataset",
+        "extract", help=VERBS["extract"],
         description="Run the robot contact-flow pipeline (paper Sec. 3.3.2) on every episode of a LeRobot "
                     "dataset with our sidecars. Resumable: rerun with --resume after an interruption.")
     p.add_argument("--dataset", required=True, help="LeRobot dataset folder")

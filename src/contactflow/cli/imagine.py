@@ -11,11 +11,12 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from contactflow.cli.verbs import VERBS
 from contactflow.model.configuration_contactflow import DECODE_MODES
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("imagine", help="imagine a rollout from a first frame and a contact flow",
+    p = subparsers.add_parser("imagine", help=VERBS["imagine"],
                               description=__doc__)
     p.add_argument("--model", required=True,
                    help="a contactflow checkpoint directory, a Wan diffusers directory (with --preset), or a "

@@ -7,12 +7,13 @@ import importlib
 import json
 from pathlib import Path
 
+from contactflow.cli.verbs import VERBS
 from contactflow.core.errors import ContactFlowError, FileFormatError
 
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
-        "info", help="summarize a contact flow file, a dataset or an episode",
+        "info", help=VERBS["info"],
         description="Summarize a contact flow file (.cflow.safetensors), a LeRobot dataset folder, "
                     "or one episode of it (--episode).",
     )

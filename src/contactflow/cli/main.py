@@ -1,6 +1,6 @@
-"""The `contactflow` command. Each verb lives in its own module ``contactflow.cli.<verb>`` that
+"""The `contactflow` command. Each verb lives in its own module (``contactflow.cli.verbs``) that
 defines ``register(subparsers)``; the parser it adds sets ``func`` to a callable taking the parsed
-arguments and returning an exit code."""
+arguments and returning an exit code. Only the module of the verb being run is imported."""
 
 from __future__ import annotations
 
@@ -9,31 +9,51 @@ import importlib
 import sys
 
 from contactflow import __version__
+from contactflow.cli.verbs import VERBS, verb_module
 from contactflow.core.errors import ContactFlowError
+from contactflow.core.optional import MissingDependencyError, missing_optional
 
-VERBS = ("info", "render", "simulate", "extract", "train", "imagine", "evaluate", "benchmark", "verify", "demo")
 
-
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(verb: str | None = None) -> argparse.ArgumentParser:
+    """The parser with ``verb`` fully registered (every verb when None) and the others listed."""
     parser = argparse.ArgumentParser(
         prog="contactflow",
         description="Contact Flow: embodiment-agnostic action conditioning of video world models.",
     )
     parser.add_argument("--version", action="version", version=f"contactflow {__version__}")
     sub = parser.add_subparsers(dest="verb", metavar="VERB")
-    for verb in VERBS:
-        try:
-            module = importlib.import_module(f"contactflow.cli.{verb}")
-        except ModuleNotFoundError as exc:
-            if exc.name == f"contactflow.cli.{verb}":
-                continue  # verb not part of this build
-            raise
-        module.register(sub)
+    for name, summary in VERBS.items():
+        if verb is None or name == verb:
+            try:
+                module = importlib.import_module(verb_module(name))
+            except ModuleNotFoundError as exc:
+                missing = missing_optional(exc)
+                if missing is None:
+                    raise
+                if verb is not None:
+                    raise MissingDependencyError(missing, f"contactflow {name}") from exc
+                sub.add_parser(name, help=f"{summary} (needs '{missing}')")
+                continue
+            module.register(sub)
+        else:
+            sub.add_parser(name, help=summary)
     return parser
 
 
+def _chosen_verb(argv: list[str]) -> str | None:
+    """The verb named in ``argv`` (the first argument that is not an option), if it is one."""
+    first = next((a for a in argv if not a.startswith("-")), None)
+    return first if first in VERBS else None
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    verb = _chosen_verb(argv)
+    try:
+        parser = build_parser(verb) if verb else build_parser("")
+    except MissingDependencyError as exc:
+        print(f"contactflow {verb}: error: {exc}", file=sys.stderr)
+        return 2
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()

@@ -8,12 +8,13 @@ from pathlib import Path
 
 import numpy as np
 
+from contactflow.cli.verbs import VERBS
 from contactflow.core.errors import ValidationError
 
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
-        "render", help="render a contact flow file as an mp4 (and optionally a GIF / rerun .rrd)",
+        "render", help=VERBS["render"],
         description="Draw a contact flow file over RGB frames (or black frames at the camera size).",
     )
     p.add_argument("flow_file", type=Path, help="a .cflow.safetensors file")

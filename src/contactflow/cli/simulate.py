@@ -9,12 +9,14 @@ import json
 import sys
 import time
 
+from contactflow.cli.verbs import VERBS
+
 
 def register(subparsers) -> None:
     from contactflow.sim.config import FAILURE_MODES
 
     p = subparsers.add_parser(
-        "simulate", help="simulate pick-and-place episodes with ground-truth contact (pybullet)",
+        "simulate", help=VERBS["simulate"],
         description="Simulate scripted pick-and-place episodes in pybullet and write them as a LeRobot "
                     "v3.0 dataset. Deterministic for a given --seed (episode i uses a seed derived from "
                     "--seed and i, whatever --workers is).")

@@ -5,9 +5,11 @@ from __future__ import annotations
 
 import json
 
+from contactflow.cli.verbs import VERBS
+
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("train", help="train a contact-flow-conditioned Wan world model",
+    p = subparsers.add_parser("train", help=VERBS["train"],
                               description=__doc__)
     p.add_argument("config", help="preset name (tiny, wan22_ti2v_5b, ...) or a YAML/JSON TrainConfig file")
     p.add_argument("--data", help="LeRobot dataset directory (data.source)")

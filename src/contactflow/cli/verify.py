@@ -5,9 +5,11 @@ from __future__ import annotations
 
 import json
 
+from contactflow.cli.verbs import VERBS
+
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("verify", help="propose-imagine-verify-act on simulated scenes", description=__doc__)
+    p = subparsers.add_parser("verify", help=VERBS["verify"], description=__doc__)
     p.add_argument("--model", default="demo_contactflow",
                    help="world model: a checkpoint folder, a committed demo model name (default "
                         "demo_contactflow), or 'simulator' (the simulator as a perfect world model: the upper bound)")
@@ -27,7 +29,7 @@ def run(args) -> int:
 
     from contactflow.demo.config import HELDOUT_SEED_BASE
     from contactflow.demo.run import MODELS_DIR
-    from contactflow.model.demo import demo_sim_config
+    from contactflow.demo.scenes import demo_sim_config
     from contactflow.verify.sim import measure_verifier
 
     model = args.model
@@ -40,7 +42,7 @@ def run(args) -> int:
     seeds = [HELDOUT_SEED_BASE + 500_000 + args.seed + i for i in range(args.scenes)]
     result = measure_verifier(model, config, seeds, steps=args.steps, progress=not args.no_progress)
     if args.out:
-        from contactflow.data.atomic import atomic_write_json
+        from contactflow.core.atomic import atomic_write_json
 
         atomic_write_json(args.out, result)
     if args.json:

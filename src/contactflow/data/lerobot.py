@@ -32,9 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from contactflow.core.camera import Camera
-from contactflow.core.errors import FileFormatError, ValidationError
-from contactflow.data.atomic import (
+from contactflow.core.atomic import (
     OutputError,
     abort_directory,
     atomic_path,
@@ -42,6 +40,8 @@ from contactflow.data.atomic import (
     begin_directory,
     commit_directory,
 )
+from contactflow.core.camera import Camera
+from contactflow.core.errors import FileFormatError, ValidationError
 from contactflow.data.episode import CameraStream, Episode, RobotTrack
 from contactflow.data.frames import VideoFrames
 from contactflow.data.sidecar import check_name, read_episode_sidecar, read_json, write_episode_sidecar

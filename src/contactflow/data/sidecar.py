@@ -35,10 +35,10 @@ from pathlib import Path
 
 import numpy as np
 
+from contactflow.core.atomic import atomic_path, atomic_write_json
 from contactflow.core.camera import Camera
 from contactflow.core.errors import FileFormatError, ValidationError
 from contactflow.core.io import load_flow, save_flow
-from contactflow.data.atomic import atomic_path, atomic_write_json
 from contactflow.data.episode import CameraStream, Episode, HandTrack, ObjectTrack, RobotTrack
 from contactflow.data.frames import FrameSource
 

@@ -9,16 +9,28 @@ measure embodiment transfer (the paper's central claim) in simulation.
 
 from __future__ import annotations
 
-import json
 import shutil
 import time
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import torch
+from tqdm import tqdm
 
+from contactflow.core.atomic import atomic_write_json
 from contactflow.core.errors import FileFormatError, ValidationError
+from contactflow.core.viz import overlay
+from contactflow.data.lerobot import LeRobotWriter
 from contactflow.demo.config import DemoConfig
+from contactflow.demo.heldout import evaluate_demo
+from contactflow.demo.scenes import demo_sim_config
+from contactflow.extract.runner import ExtractJob, run_extraction
+from contactflow.metrics.masked import psnr_frames
+from contactflow.model.checkpoint import checkpoint_control_source
+from contactflow.model.world_model import ContactFlowWorldModel
+from contactflow.report.html import ClipEntry, SimpleTable, write_report
+from contactflow.sim.runner import simulate_episode
 
 MARKER = ".contactflow-demo"
 MODELS_DIR = Path(__file__).resolve().parent.parent / "assets" / "models"
@@ -35,27 +47,8 @@ def _prepare_out(out: Path) -> None:
     (out / MARKER).write_text("written by contactflow demo\n")
 
 
-def checkpoint_control_source(path: Path) -> str:
-    """The control a checkpoint was trained with (default contact flow).
-
-    Read from the ``train_config.json`` next to a packaged model, else from the training record
-    that ``contactflow train`` stores in a ``final/`` directory's ``contactflow.json``.
-    """
-    cfg = Path(path) / "train_config.json"
-    meta = Path(path) / "contactflow.json"
-    if cfg.is_file():
-        data = json.loads(cfg.read_text()).get("data", {})
-    elif meta.is_file():
-        data = json.loads(meta.read_text()).get("train", {}).get("config", {}).get("data", {})
-    else:
-        data = {}
-    return data.get("control_source", "contact_flow")
-
-
 def load_demo_models(config: DemoConfig) -> tuple[dict, dict]:
     """name -> ContactFlowWorldModel from the committed checkpoints, and name -> control source."""
-    from contactflow.model.world_model import ContactFlowWorldModel
-
     models, sources = {}, {}
     for label, name in config.model_names.items():
         path = Path(config.models_dir or MODELS_DIR) / name
@@ -69,11 +62,6 @@ def load_demo_models(config: DemoConfig) -> tuple[dict, dict]:
 
 def simulate_heldout(config: DemoConfig, embodiment: str, width: int, height: int, root: Path) -> Path:
     """Simulate the held-out scenes of one embodiment at one resolution into a LeRobot dataset."""
-    from tqdm import tqdm
-
-    from contactflow.data.lerobot import LeRobotWriter
-    from contactflow.model.demo import demo_sim_config
-    from contactflow.sim.runner import simulate_episode
 
     sim = replace(demo_sim_config(width=width, height=height), embodiment=embodiment)
     with LeRobotWriter(root, fps=sim.fps, robot_type=embodiment, overwrite=True) as writer:
@@ -91,8 +79,6 @@ def _fmt(x, digits=3) -> str:
 
 
 def extraction_table(scores: dict):
-    from contactflow.report.html import SimpleTable
-
     cols = [("episodes", "episodes", 0), ("precision_at_1cm", "P@1cm", 3), ("recall_at_1cm", "R@1cm", 3),
             ("f1_at_1cm", "F1@1cm", 3), ("f1_at_5mm", "F1@5mm", 3),
             ("onset_frame_error_abs_mean", "onset err (frames)", 2),
@@ -109,8 +95,6 @@ def extraction_table(scores: dict):
 
 
 def rollout_table(title: str, result: dict, note: str):
-    from contactflow.report.html import SimpleTable
-
     rows = [[name, _fmt(r["psnr_masked"], 2), _fmt(r["ssim_masked"], 3), _fmt(r["object_error_px"], 2), str(r["clips"])]
             for name, r in result["per_model"].items()]
     return SimpleTable(title, ["model", "PSNR, agent masked (dB)", "SSIM, agent masked", "object error (px)", "clips"],
@@ -118,9 +102,6 @@ def rollout_table(title: str, result: dict, note: str):
 
 
 def _clip_entries(embodiment: str, result: dict, fps: float) -> list:
-    from contactflow.core.viz import overlay
-    from contactflow.metrics.masked import psnr_frames
-    from contactflow.report.html import ClipEntry
 
     entries = []
     for eid, vids in result.get("videos", {}).items():
@@ -142,11 +123,6 @@ def _clip_entries(embodiment: str, result: dict, fps: float) -> list:
 
 def run_demo(config: DemoConfig) -> dict:
     """Run the demo; returns the content of ``report.json``."""
-    import torch
-
-    from contactflow.extract.runner import ExtractJob, run_extraction
-    from contactflow.model.demo import evaluate_demo
-    from contactflow.report.html import write_report
 
     torch.set_num_threads(max(1, min(2, torch.get_num_threads())))
     t_start = time.perf_counter()
@@ -206,7 +182,6 @@ def run_demo(config: DemoConfig) -> dict:
                         notes=[f"Held-out scenes (seeds {report['settings']['seeds']}) on "
                                f"{', '.join(config.embodiments)}; demo models trained on {train_emb} only. "
                                f"Total time {timings['total_s']:.0f} s."])
-    from contactflow.data.atomic import atomic_write_json
 
     atomic_write_json(out / "report.json", report)
     report["report_html"] = str(html)

@@ -59,7 +59,7 @@ def gripper_kinematics(spec: EmbodimentSpec, T_world_tcp: np.ndarray, gripper_st
     """Finger link poses for a planned TCP trajectory: the gripper's own forward kinematics
     (opening joints from the state, held joints at their positions, arm joints irrelevant) hung
     from ``T_world_tcp``."""
-    from contactflow.extract.geometry.description import load_robot_model
+    from contactflow.geometry.description import load_robot_model
 
     model = load_robot_model(spec.resolve_path(), mesh_source, 0.02)
     g = spec.gripper
@@ -198,13 +198,3 @@ def score_dataset(dataset: str, samples: int = 6000) -> dict:
                                        ep.camera_stream().camera, surface, ep.fps)
         per.append(score_flow(flow, ep.ground_truth["contact_patch"]))
     return {"dataset": str(dataset), "scored": len(per), "skipped": skipped, "score": aggregate_scores(per)}
-
-
-if __name__ == "__main__":
-    import argparse
-    import json
-
-    p = argparse.ArgumentParser(prog="python -m contactflow.extract.anticipate",
-                                description="score anticipated contact flow on a simulator dataset")
-    p.add_argument("--dataset", required=True)
-    print(json.dumps(score_dataset(p.parse_args().dataset), indent=2))

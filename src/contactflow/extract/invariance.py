@@ -3,14 +3,10 @@ the same contact flow. Pairs the episodes of two extraction runs by position (da
 with the same seed: same scene, object and motion) and reports the object-frame distance of
 their flows (``contactflow.extract.score.object_frame_flow_distance``).
 
-``python -m contactflow.extract.invariance --dataset-a DS_A --out-a OUT_A --dataset-b DS_B --out-b OUT_B [--json]``
+``contactflow study invariance --dataset-a DS_A --out-a OUT_A --dataset-b DS_B --out-b OUT_B [--json]``
 """
 
 from __future__ import annotations
-
-import argparse
-import json
-import sys
 
 import numpy as np
 
@@ -48,26 +44,3 @@ def invariance(dataset_a: str, out_a: str, dataset_b: str, out_b: str, source: s
     patch = [p["patch_chamfer_mm"] for p in pairs if p["patch_chamfer_mm"] is not None]
     return {"pairs": pairs, "source": source, "per_frame_chamfer_mm_mean": float(np.mean(vals)) if vals else None,
             "patch_chamfer_mm_mean": float(np.mean(patch)) if patch else None, "pairs_compared": len(vals)}
-
-
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m contactflow.extract.invariance", description=__doc__.split("\n\n")[0])
-    p.add_argument("--dataset-a", required=True)
-    p.add_argument("--out-a", required=True)
-    p.add_argument("--dataset-b", required=True)
-    p.add_argument("--out-b", required=True)
-    p.add_argument("--json", action="store_true")
-    args = p.parse_args(argv)
-    res = {"extracted": invariance(args.dataset_a, args.out_a, args.dataset_b, args.out_b),
-           "ground_truth": invariance(args.dataset_a, args.out_a, args.dataset_b, args.out_b, "ground_truth")}
-    if args.json:
-        print(json.dumps(res, indent=2))
-    else:
-        for k, r in res.items():
-            print(f"{k}: {r['pairs_compared']} pairs, per-frame symmetric Chamfer (object frame) "
-                  f"{r['per_frame_chamfer_mm_mean']} mm, patch Chamfer {r['patch_chamfer_mm_mean']} mm")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -3,7 +3,7 @@
 Every episode is one task: load it, run the pipeline, write its files atomically
 (``contactflow.extract.robot.output``), score it against the ground truth when asked, and
 return a record. Only the parent appends records to ``<out>/manifest.jsonl``
-(``contactflow.data.atomic.Manifest``, fsync'ed per record), after the episode's files are in
+(``contactflow.core.atomic.Manifest``, fsync'ed per record), after the episode's files are in
 place, so a run killed at any moment (``kill -9`` included) leaves complete files and a
 manifest listing exactly the episodes that are finished; ``resume=True`` skips those. An episode
 whose files were written but whose record was not appended is redone (its files are replaced
@@ -23,8 +23,8 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from contactflow.core.atomic import Manifest
 from contactflow.core.errors import ContactFlowError, ValidationError
-from contactflow.data.atomic import Manifest
 
 MANIFEST = "manifest.jsonl"
 FINAL_STATUSES = ("done", "skipped", "rejected")

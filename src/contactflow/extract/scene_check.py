@@ -9,7 +9,7 @@ def mesh_box(obj, t: int):
     """The box of an ObjectTrack's mesh, posed at frame t."""
     from contactflow.backends.protocols import Box3D
     from contactflow.core.transforms import compose, make_pose
-    from contactflow.extract.geometry.meshes import load_object_mesh
+    from contactflow.geometry.meshes import load_object_mesh
 
     v, _ = load_object_mesh(str(obj.mesh_path), float(obj.mesh_scale))
     lo, hi = v.min(0), v.max(0)

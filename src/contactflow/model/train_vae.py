@@ -9,12 +9,11 @@ per-channel latent mean/std are measured on full clips and stored in the VAE con
 tiny world-model checkpoint (random transformer and branch, trained VAE) to start
 ``contactflow train`` from.
 
-    python -m contactflow.model.train_vae --data DIR --out DIR [--steps 600] [--time-limit 600]
+    contactflow demo-model vae --data DIR --out DIR [--steps 600] [--time-limit 600]
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 from pathlib import Path
@@ -145,52 +144,3 @@ def set_latent_stats(vae, clips: np.ndarray, frames: int = 17, max_clips: int = 
         z.append(vae.encode(video).latent_dist.mode())
     z = torch.cat(z, 0).transpose(0, 1).flatten(1)
     vae.register_to_config(latents_mean=z.mean(1).tolist(), latents_std=z.std(1).clamp_min(1e-3).tolist())
-
-
-def main(argv=None) -> int:
-    from contactflow.model.world_model import ContactFlowWorldModel
-
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--data", required=True, help="LeRobot dataset directory")
-    p.add_argument("--out", required=True, help="output checkpoint directory (full tiny world model)")
-    p.add_argument("--preset", default="tiny")
-    p.add_argument("--steps", type=int, default=600)
-    p.add_argument("--batch-size", type=int, default=8)
-    p.add_argument("--time-limit", type=float, default=0.0)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--lr", type=float, default=1e-3)
-    p.add_argument("--decoder-only", action="store_true",
-                   help="fine-tune only the decoder on full frames (keeps the encoder, its latents and stats)")
-    p.add_argument("--crop", type=int, default=32, help="crop size (pixels)")
-    p.add_argument("--frames", type=int, default=5, help="frames per training clip (4k + 1)")
-    p.add_argument("--init", help="continue from this checkpoint (its VAE and its random networks)")
-    p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
-    p.add_argument("--object-weight", type=float, default=1.0,
-                   help="loss weight of the manipulated object's pixels (segmentation labels object/)")
-    p.add_argument("--agent-weight", type=float, default=1.0, help="loss weight of the robot's / hand's pixels")
-    p.add_argument("--deterministic", action="store_true", help="decode the posterior mean (plain autoencoder)")
-    args = p.parse_args(argv)
-    torch.set_num_threads(args.threads)
-    weighted = args.object_weight != 1.0 or args.agent_weight != 1.0
-    clips, regions = load_clips(args.data, with_regions=True) if weighted else (load_clips(args.data), None)
-    if args.init:
-        model = ContactFlowWorldModel.from_pretrained(args.init, preset=args.preset)
-    else:
-        model = ContactFlowWorldModel.from_preset(args.preset, seed=args.seed)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    log = train_autoencoder(model.vae, clips, steps=args.steps, batch_size=args.batch_size, seed=args.seed,
-                            learning_rate=args.lr, crop=args.crop, frames=args.frames, decoder_only=args.decoder_only,
-                            time_limit_s=args.time_limit, log_path=out / "vae_log.jsonl", regions=regions,
-                            object_weight=args.object_weight, agent_weight=args.agent_weight,
-                            deterministic=args.deterministic)
-    if not args.decoder_only:
-        set_latent_stats(model.vae, clips, frames=model.preset.num_frames)
-    model.save_pretrained(out, extra={"vae_pretraining": {"steps": log[-1]["step"] if log else 0,
-                                                          "data": str(args.data), "final": log[-1] if log else None}})
-    print(json.dumps(log[-1] if log else {}))
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

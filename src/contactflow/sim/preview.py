@@ -1,11 +1,9 @@
 """A picture of a simulated frame with its ground-truth contact drawn on it (docs/sim.md).
 
-``python -m contactflow.sim.preview OUT.png [--embodiment panda] [--object duck] [--seed 0]``
+``contactflow preview contact OUT.png [--embodiment panda] [--object duck] [--seed 0]``
 """
 
 from __future__ import annotations
-
-import argparse
 
 import numpy as np
 
@@ -53,29 +51,9 @@ def contact_picture(episode: Episode, t: int, camera: str = "exterior", zoom: in
     return np.concatenate([rgb, drawn[top:top + H, left:left + W]], axis=1)
 
 
-def main(argv=None) -> int:
-    from PIL import Image
-
-    from contactflow.sim import SimConfig, simulate_episode
-
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("out")
-    ap.add_argument("--embodiment", default="panda")
-    ap.add_argument("--object", default="duck")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--width", type=int, default=320)
-    ap.add_argument("--height", type=int, default=240)
-    args = ap.parse_args(argv)
-    cfg = SimConfig(embodiment=args.embodiment, objects=(args.object,), width=args.width, height=args.height,
-                    force_failure_mode="none", distractors=(1, 1))
-    ep = simulate_episode(cfg, args.seed)
-    counts = ep.ground_truth["contact_patch"].counts
-    lifting = [t for t, ph in enumerate(ep.metadata["phase"]) if ph == "lift" and counts[t]]
-    t = lifting[-1] if lifting else int(np.argmax(counts))
-    Image.fromarray(contact_picture(ep, t)).save(args.out, optimize=True)
-    print(f"{args.out}: frame {t} ({ep.metadata['phase'][t]}), {int(counts[t])} patch points, success={ep.success}")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+def contact_frame(episode: Episode) -> int:
+    """The frame a contact picture shows: the last lifting frame with contact, else the frame with
+    the most contact points."""
+    counts = episode.ground_truth["contact_patch"].counts
+    lifting = [t for t, ph in enumerate(episode.metadata["phase"]) if ph == "lift" and counts[t]]
+    return lifting[-1] if lifting else int(np.argmax(counts))

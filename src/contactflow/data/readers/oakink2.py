@@ -22,7 +22,7 @@ official ``MANO_LEFT.pkl`` sign bug), so ``metadata["mano_fix_left_shapedirs"]``
 ``cam_extr`` is world -> camera and is inverted to ``T_world_cam``; all lengths are meters. The
 episode's frames are ``frame_id_list``; a camera whose images are missing is left out (listed in
 ``metadata["cameras_without_images"]``). The pickle holds torch tensors and is read with the
-restricted unpickler (see :mod:`contactflow.extract.human.safe_pickle` for why).
+restricted unpickler (see :mod:`contactflow.data.safe_pickle` for why).
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ from contactflow.core.errors import FileFormatError, ValidationError
 from contactflow.core.transforms import invert
 from contactflow.data.episode import CameraStream, Episode, HandTrack, ObjectTrack
 from contactflow.data.frames import ArrayFrames
-from contactflow.extract.human.safe_pickle import load_pickle
+from contactflow.data.safe_pickle import load_pickle
 
 OAKINK2_FPS = 30.0
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")

@@ -20,7 +20,7 @@ scaled by 0.01 (``mesh_scale``); calibration ``R, T`` map world to camera
 pickle's keys in sorted order, at 30 fps.
 
 The hand pickles hold torch tensors written with ``pickle.dump``; they are read with the
-restricted unpickler (:mod:`contactflow.extract.human.safe_pickle`) because a pickle can execute
+restricted unpickler (:mod:`contactflow.data.safe_pickle`) because a pickle can execute
 code when loaded and these files come from a download.
 """
 
@@ -37,7 +37,7 @@ from contactflow.core.errors import FileFormatError, ValidationError
 from contactflow.core.transforms import invert, make_pose
 from contactflow.data.episode import CameraStream, Episode, HandTrack, ObjectTrack
 from contactflow.data.frames import VideoFrames
-from contactflow.extract.human.safe_pickle import load_pickle
+from contactflow.data.safe_pickle import load_pickle
 
 TACO_FPS = 30.0
 TRIPLET = re.compile(r"^\(\s*([^,]+?)\s*,\s*([^,]+?)\s*,\s*([^,]+?)\s*\)$")

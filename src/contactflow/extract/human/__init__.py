@@ -2,8 +2,8 @@
 
 ``mano`` (hand model), ``fit`` (MANO to lifted keypoints), ``contact`` (gating, smoothing,
 contact points), ``motion`` (object motion without a pose track), ``render`` (hand/object
-masks), ``qc`` (detector box check), ``pipeline`` (``extract_human_episode``), ``safe_pickle``
-(restricted unpickling of MANO / TACO / OakInk2 pickles). See docs/human.md.
+masks), ``qc`` (detector box check), ``pipeline`` (``extract_human_episode``). MANO / TACO /
+OakInk2 pickles are read by the restricted unpickler ``contactflow.data.safe_pickle``. See docs/human.md.
 """
 
 from contactflow.extract.human.contact import ContactConfig, frame_contact_test, smooth_binary

@@ -32,7 +32,7 @@ import torch
 
 from contactflow.core.errors import FileFormatError, MissingWeightsError, ValidationError
 from contactflow.core.validate import check_array
-from contactflow.extract.human.safe_pickle import load_pickle
+from contactflow.data.safe_pickle import load_pickle
 
 NUM_JOINTS = 16
 NUM_BETAS = 10

@@ -41,7 +41,6 @@ from contactflow.core.errors import FileFormatError, ValidationError
 from contactflow.core.flow import NO_TRACK, ContactFlow
 from contactflow.core.transforms import invert, transform_points
 from contactflow.data.episode import CameraStream, Episode, HandTrack, ObjectTrack
-from contactflow.extract.geometry.description import sample_surface
 from contactflow.extract.human.contact import ContactConfig, contact_points, frame_contact_test, smooth_binary
 from contactflow.extract.human.fit import FitConfig, fit_mano_to_keypoints, lift_keypoints
 from contactflow.extract.human.mano import (
@@ -55,6 +54,7 @@ from contactflow.extract.human.mano import (
 from contactflow.extract.human.motion import rigid_step
 from contactflow.extract.human.qc import ObjectBoxDetector2D, box_check
 from contactflow.extract.human.render import face_fingers, render_mesh
+from contactflow.geometry.description import sample_surface
 
 HAND_SOURCES = ("dataset", "estimate")
 OBJECT_SOURCES = ("mesh", "pointmap")

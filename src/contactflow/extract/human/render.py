@@ -1,7 +1,7 @@
 """Hand and object masks by rendering meshes into the camera (the human "agent mask").
 
 The hand's agent mask is the MANO mesh rendered with the shared z-buffer rasterizer
-(:func:`contactflow.extract.geometry.zbuffer.render_depth_ids`): every triangle is filled and
+(:func:`contactflow.geometry.zbuffer.render_depth_ids`): every triangle is filled and
 the nearest wins, so the mask is exactly the silhouette of the posed mesh (not dilated; the
 contact test dilates separately). Face ids are the finger of the face's first vertex, so the
 render also says which finger covers each pixel. The render ignores occluders that are not in
@@ -15,7 +15,7 @@ import numpy as np
 
 from contactflow.core.camera import Camera
 from contactflow.core.transforms import transform_points
-from contactflow.extract.geometry.zbuffer import DepthRender, render_depth_ids
+from contactflow.geometry.zbuffer import DepthRender, render_depth_ids
 
 
 def render_mesh(vertices_world: np.ndarray, faces: np.ndarray, camera: Camera, face_ids: np.ndarray | None = None,

@@ -77,7 +77,7 @@ class OracleMeshReconstructor:
     @classmethod
     def from_object_track(cls, track, T_cam_object_init: np.ndarray | None = None, **kwargs) -> OracleMeshReconstructor:
         """From a ``data.episode.ObjectTrack`` (its ``mesh_path`` and ``mesh_scale``)."""
-        from contactflow.extract.geometry.meshes import load_object_mesh
+        from contactflow.geometry.meshes import load_object_mesh
 
         if not track.mesh_path:
             raise ValidationError(f"objects[{track.name}].mesh_path", "a mesh file", "None")

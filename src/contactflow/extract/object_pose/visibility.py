@@ -25,7 +25,7 @@ VISIBILITY_MODES = ("zbuffer", "normals", "none")
 
 def render_model_depth(model: ObjectModel, T_cam_object: np.ndarray, scale: float, camera: Camera) -> np.ndarray:
     """(H, W) float32 z-buffer depth of the model mesh at the pose (inf where empty), meters."""
-    from contactflow.extract.geometry.zbuffer import render_depth_ids
+    from contactflow.geometry.zbuffer import render_depth_ids
 
     if not model.has_mesh:
         raise ValidationError("model", "a mesh model for z-buffer rendering", "a point-cloud model")

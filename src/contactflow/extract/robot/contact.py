@@ -21,10 +21,10 @@ from scipy.spatial import cKDTree
 
 from contactflow.core.camera import Camera
 from contactflow.core.transforms import transform_points
-from contactflow.extract.geometry.zbuffer import render_depth_ids
 from contactflow.extract.robot.kinematics import EpisodeKinematics
 from contactflow.extract.robot.render import shift_image
 from contactflow.extract.robot.scene import ObjectModel
+from contactflow.geometry.zbuffer import render_depth_ids
 
 
 @dataclass

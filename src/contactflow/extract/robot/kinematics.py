@@ -10,8 +10,8 @@ from contactflow.core.errors import ContactFlowError, ValidationError
 from contactflow.core.transforms import make_pose
 from contactflow.data.embodiments import EmbodimentSpec, get_embodiment
 from contactflow.data.episode import RobotTrack
-from contactflow.extract.geometry.description import RobotModel, load_robot_model
 from contactflow.extract.robot.config import EpisodeSkipped
+from contactflow.geometry.description import RobotModel, load_robot_model
 
 
 @dataclass

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from contactflow.core.atomic import atomic_write_bytes, atomic_write_json
 from contactflow.core.errors import FileFormatError
-from contactflow.data.atomic import atomic_write_bytes, atomic_write_json
 
 
 def safe_name(episode_id: str) -> str:

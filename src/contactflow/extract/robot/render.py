@@ -8,8 +8,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from contactflow.core.camera import Camera
-from contactflow.extract.geometry.zbuffer import DepthRender, render_depth_ids
 from contactflow.extract.robot.kinematics import EpisodeKinematics
+from contactflow.geometry.zbuffer import DepthRender, render_depth_ids
 
 
 @dataclass

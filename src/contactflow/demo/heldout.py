@@ -1,13 +1,5 @@
-"""The CPU demo model: simulator data, and the held-out evaluation against baselines.
-
-The recipe (docs/model.md has the exact commands and the numbers):
-
-1. ``generate_demo_data(out, episodes)``: scripted Panda pick-and-place of a 5 cm cube into a tray
-   (``contactflow.sim``), 64x64 exterior camera at a fixed distance/elevation/azimuth (the look-at
-   point follows the scene), random cube hue, random cube and tray positions (so the target differs
-   per episode), 33 frames at 8 FPS, no scripted failures or distractors.
-2. ``contactflow train`` twice with the same TrainConfig, once with ``use_control=False``.
-3. ``evaluate_demo``: held-out episodes, agent-masked PSNR/SSIM and the cube's position error.
+"""The demo models' held-out evaluation: agent-masked PSNR/SSIM and the cube's position error
+against the ground truth, beside the copy-the-first-frame baseline (docs/model.md has the numbers).
 """
 
 from __future__ import annotations
@@ -15,35 +7,21 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import torch
+from PIL import Image
+from tqdm import tqdm
 
-
-def demo_sim_config(width: int = 64, height: int = 64, num_frames: int = 33):
-    """The SimConfig of the demo data (see the module docstring)."""
-    from contactflow.sim.config import AppearanceRanges, CameraRanges, SimConfig
-
-    return SimConfig(
-        objects=("cube_small",), failure_rate=0.0, width=width, height=height, fps=8.0, num_frames=num_frames,
-        camera=CameraRanges(distance=(0.7, 0.7), azimuth_deg=(0.0, 0.0), elevation_deg=(50.0, 50.0),
-                            fov_deg=(45.0, 45.0), target_jitter=0.0),
-        appearance=AppearanceRanges(randomize_colors=True, object_saturation=(0.9, 1.0), object_value=(0.9, 1.0),
-                                    table_gray=(0.6, 0.6), light_azimuth_deg=(45.0, 45.0),
-                                    light_elevation_deg=(60.0, 60.0), ambient=(0.6, 0.6), diffuse=(0.45, 0.45),
-                                    specular=(0.1, 0.1)),
-        distractors=(0, 0))
-
-
-def generate_demo_data(out: str | Path, episodes: int, first_seed: int = 0, progress: bool = True) -> Path:
-    """Simulate ``episodes`` demo episodes (seeds ``first_seed ..``) into a LeRobot dataset at ``out``."""
-    from tqdm import tqdm
-
-    from contactflow.data.lerobot import LeRobotWriter
-    from contactflow.sim.runner import simulate_episode
-
-    config = demo_sim_config()
-    with LeRobotWriter(out, fps=config.fps) as writer:
-        for seed in tqdm(range(first_seed, first_seed + episodes), desc="simulate", disable=not progress):
-            writer.add_episode(simulate_episode(config, seed))
-    return Path(out)
+from contactflow.core.atomic import atomic_write_json
+from contactflow.core.errors import FileFormatError, ValidationError
+from contactflow.metrics.masked import psnr_frames, ssim_frames
+from contactflow.model.dataset import (
+    ClipDataConfig,
+    ContactFlowClipDataset,
+    resize_crop_mask,
+    resize_plan,
+    silhouette_control,
+    vae_fingerprint,
+)
 
 
 def object_centroid_from_color(frame: np.ndarray, color: np.ndarray, tolerance: float = 60.0,
@@ -88,20 +66,6 @@ def evaluate_demo(models: dict, heldout: str | Path, start: int = 12, num_frames
         prediction (pixels of the cube's frame-0 color); a frame where the prediction shows no
         such pixels counts the cube as not moved (its frame-0 position).
     """
-    import torch
-    from tqdm import tqdm
-
-    from contactflow.core.errors import FileFormatError, ValidationError
-    from contactflow.metrics.masked import psnr_frames, ssim_frames
-    from contactflow.model.dataset import (
-        ClipDataConfig,
-        ContactFlowClipDataset,
-        resize_crop_mask,
-        resize_plan,
-        silhouette_control,
-        vae_fingerprint,
-    )
-
     reference = next(iter(models.values()))  # its preset sizes the clips, its VAE makes the reference row
     first = reference.preset
     data = ContactFlowClipDataset(ClipDataConfig(source=str(heldout), num_frames=num_frames, window_stride=1,
@@ -200,8 +164,6 @@ def wins(result: dict, a: str, b: str, key: str, higher_is_better: bool = True) 
 
 def save_strip(path: str | Path, videos: dict, frames=(0, 4, 8, 12, 16), scale: int = 3) -> Path:
     """A PNG: one row per video (ground truth first), the given frames side by side."""
-    from PIL import Image
-
     rows = [np.concatenate([v[t] for t in frames], axis=1) for v in videos.values()]
     img = Image.fromarray(np.concatenate(rows, axis=0))
     img = img.resize((img.width * scale, img.height * scale), Image.Resampling.NEAREST)
@@ -209,57 +171,10 @@ def save_strip(path: str | Path, videos: dict, frames=(0, 4, 8, 12, 16), scale: 
     return Path(path)
 
 
-def main(argv=None) -> int:
-    """``python -m contactflow.model.demo generate|evaluate ...`` (the demo's two non-train steps)."""
-    import argparse
-    import json
-
-    import torch
-
-    from contactflow.model.configuration_contactflow import DECODE_MODES
-
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = p.add_subparsers(dest="cmd", required=True)
-    g = sub.add_parser("generate", help="simulate demo episodes into a LeRobot dataset")
-    g.add_argument("--out", required=True)
-    g.add_argument("--episodes", type=int, required=True)
-    g.add_argument("--first-seed", type=int, default=0)
-    k = sub.add_parser("package", help="copy a trained model into a small committable directory")
-    k.add_argument("--final", required=True, help="`contactflow train` output final/")
-    k.add_argument("--dest", required=True)
-    k.add_argument("--vae-from", help="checkpoint whose (decoder-fine-tuned) VAE replaces the model's")
-    k.add_argument("--file", action="append", default=[], help="extra file copied next to the model")
-    e = sub.add_parser("evaluate", help="score models on held-out episodes")
-    e.add_argument("--model", action="append", required=True, metavar="NAME=DIR")
-    e.add_argument("--heldout", required=True)
-    e.add_argument("--out", required=True, help="results directory (results.json, results.md, strips)")
-    e.add_argument("--steps", type=int, default=20)
-    e.add_argument("--guidance", type=float, default=1.0, help="classifier-free guidance on the control")
-    e.add_argument("--start", type=int, default=12)
-    e.add_argument("--decode", action="append", default=None, choices=DECODE_MODES)
-    e.add_argument("--strips", type=int, default=3, help="picture strips of the first n clips")
-    e.add_argument("--vae-reference", action="store_true", help="also score the VAE round trip of the truth")
-    args = p.parse_args(argv)
-    torch.set_num_threads(1)
-    if args.cmd == "generate":
-        generate_demo_data(args.out, args.episodes, args.first_seed)
-        return 0
-    if args.cmd == "package":
-        print(package_model(args.final, args.dest, args.vae_from, tuple(args.file)))
-        return 0
-    from contactflow.demo.run import checkpoint_control_source
-    from contactflow.model.world_model import ContactFlowWorldModel
-
-    models, sources = {}, {}
-    for spec in args.model:
-        name, path = spec.split("=", 1)
-        models[name] = ContactFlowWorldModel.from_pretrained(path)
-        sources[name] = checkpoint_control_source(Path(path))
-    decodes = tuple(args.decode or ("direct",))
-    result = evaluate_demo(models, args.heldout, start=args.start, steps=args.steps, guidance=args.guidance,
-                           keep_videos=args.strips,
-                           decodes=decodes, control_sources=sources, vae_reference=args.vae_reference)
-    out = Path(args.out)
+def write_heldout_results(result: dict, out: str | Path) -> Path:
+    """Write ``evaluate_demo``'s result to ``out``: results.json (every clip, every row, per-pair
+    win counts), results.md (the summary table) and one picture strip per kept clip."""
+    out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     for i, (eid, vids) in enumerate(result.pop("videos").items()):
         shown = {"gt": vids["gt"], **{k: v for k, v in vids.items() if k not in ("gt", "flow", "camera")}}
@@ -268,57 +183,6 @@ def main(argv=None) -> int:
     result["wins"] = {f"{a} vs {b}": {k: wins(result, a, b, k, k != "object_error_px")
                                       for k in ("psnr_masked", "ssim_masked", "object_error_px")}
                       for a in names for b in names if a != b}
-    (out / "results.json").write_text(json.dumps(result, indent=2))
+    atomic_write_json(out / "results.json", result)
     (out / "results.md").write_text(results_table(result) + "\n")
-    print(results_table(result))
-    return 0
-
-
-
-def package_model(final_dir: str | Path, dest: str | Path, vae_from: str | Path | None = None,
-                  files: tuple = (), half: bool = True) -> Path:
-    """Copy a trained model into a small committable directory.
-
-    Args:
-        final_dir: ``contactflow train`` output ``final/``.
-        dest: target directory (e.g. ``src/contactflow/assets/models/demo_contactflow``).
-        vae_from: a checkpoint whose VAE replaces the model's (the decoder-only fine-tune: the
-            encoder, hence the latents the model was trained on, is the same).
-        files: extra files copied next to the model (training log, config, command).
-        half: store transformer, branch and text encoder in float16 (loaded back as float32).
-    """
-    import json
-    import shutil
-
-    import torch
-
-    from contactflow.model.world_model import ContactFlowWorldModel
-
-    model = ContactFlowWorldModel.from_pretrained(final_dir)
-    if vae_from is not None:
-        vae = ContactFlowWorldModel.from_pretrained(vae_from).vae
-        enc_a, enc_b = model.vae.encoder.state_dict(), vae.encoder.state_dict()
-        if not all(torch.equal(enc_a[k], enc_b[k]) for k in enc_a):
-            from contactflow.core.errors import ValidationError
-
-            raise ValidationError("vae_from", "a VAE with the same encoder (decoder-only fine-tune)",
-                                  f"{vae_from} has another encoder")
-        model.vae = vae
-    if half:
-        for name in ("transformer", "branch", "text_encoder"):
-            getattr(model, name).to(torch.float16)
-    dest = Path(dest)
-    if dest.exists():
-        shutil.rmtree(dest)
-    meta = json.loads((Path(final_dir) / "contactflow.json").read_text())
-    extra = {k: v for k, v in meta.items() if k not in ("format_version", "preset", "components")}
-    extra["packaged"] = {"from": str(final_dir), "vae_from": None if vae_from is None else str(vae_from),
-                         "stored_dtype": "float16" if half else "float32"}
-    model.save_pretrained(dest, extra=extra)
-    for f in files:
-        shutil.copy(f, dest / Path(f).name)
-    return dest
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+    return out

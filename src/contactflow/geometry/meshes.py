@@ -23,7 +23,7 @@ def load_object_mesh(path: str, scale: float = 1.0) -> tuple[np.ndarray, np.ndar
     if not p.is_file():
         raise FileFormatError(p, "object mesh not found")
     if p.suffix.lower() in (".urdf", ".sdf"):
-        from contactflow.extract.geometry.description import load_robot_model
+        from contactflow.geometry.description import load_robot_model
 
         model = load_robot_model(str(p), "visual", 0.0)
         fk = model.forward_kinematics({})

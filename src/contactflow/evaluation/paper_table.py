@@ -39,11 +39,11 @@ def run_benchmark(models: dict[str, str | Path], dataset: str | Path, out: str |
     """
     from tqdm import tqdm
 
+    from contactflow.core.atomic import atomic_write_json
     from contactflow.core.viz import overlay
-    from contactflow.data.atomic import atomic_write_json
-    from contactflow.demo.run import checkpoint_control_source
     from contactflow.metrics.evaluate import METRICS, evaluate_clips, load_extractors
     from contactflow.metrics.table import Table, TableRow
+    from contactflow.model.checkpoint import checkpoint_control_source
     from contactflow.model.dataset import ClipDataConfig, ContactFlowClipDataset, silhouette_control
     from contactflow.model.world_model import ContactFlowWorldModel
     from contactflow.report.html import ClipEntry, write_report

@@ -5,8 +5,7 @@ import os
 
 import pytest
 
-from contactflow.core.errors import FileFormatError, ValidationError
-from contactflow.data.atomic import (
+from contactflow.core.atomic import (
     Manifest,
     OutputError,
     atomic_directory,
@@ -15,6 +14,7 @@ from contactflow.data.atomic import (
     atomic_write_json,
     atomic_write_text,
 )
+from contactflow.core.errors import FileFormatError, ValidationError
 
 
 def test_failed_write_leaves_the_old_file_and_no_temporary(tmp_path):

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from contactflow.model.demo import evaluate_demo, object_centroid_from_color, results_table
+from contactflow.demo.heldout import evaluate_demo, object_centroid_from_color, results_table
 from contactflow.model.world_model import ContactFlowWorldModel
 
 
@@ -30,7 +30,7 @@ def test_packaged_model_stores_half_precision_and_refuses_a_vae_with_another_enc
     import torch
 
     from contactflow.core.errors import ValidationError
-    from contactflow.model.demo import package_model
+    from contactflow.model.checkpoint import package_model
 
     ContactFlowWorldModel.from_preset("tiny", seed=0).save_pretrained(tmp_path / "final")
     ContactFlowWorldModel.from_preset("tiny", seed=9).save_pretrained(tmp_path / "other")

@@ -7,8 +7,8 @@ import pytest
 
 from contactflow.core.errors import ValidationError
 from contactflow.demo import DemoConfig
-from contactflow.demo.benchmark import BASELINE, run_benchmark
 from contactflow.demo.run import simulate_heldout
+from contactflow.evaluation.paper_table import BASELINE, run_benchmark
 
 
 @pytest.fixture(scope="module")

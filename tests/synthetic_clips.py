@@ -1,4 +1,4 @@
-"""Fixtures of the model tests: a tiny LeRobot dataset of synthetic episodes built in code.
+"""Fixtures shared by the model and demo tests: a tiny LeRobot dataset of synthetic episodes built in code.
 
 Each episode: a static 48x40 camera looking down at a table (z = 1 m away), a red square
 (the object) pushed along a straight line by a gray "robot" block; the ground-truth contact

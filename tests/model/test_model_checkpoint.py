@@ -2,7 +2,7 @@
 
 import json
 
-from contactflow.demo.run import checkpoint_control_source
+from contactflow.model.checkpoint import checkpoint_control_source
 
 
 def test_control_source_from_packaged_config_train_record_or_default(tmp_path):

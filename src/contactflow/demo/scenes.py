@@ -1,0 +1,40 @@
+"""The demo models' scenes: scripted Panda pick-and-place of a 5 cm cube into a tray
+(``contactflow.sim``), 64x64 exterior camera at a fixed distance/elevation/azimuth (the look-at
+point follows the scene), random cube hue, random cube and tray positions (so the target differs
+per episode), 33 frames at 8 FPS, no scripted failures or distractors (docs/model.md).
+
+``contactflow demo-model data`` writes them; the demo models were trained on seeds 0-199 and
+evaluated on 1000-1019; ``contactflow demo`` simulates its held-out scenes with the same config.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from tqdm import tqdm
+
+from contactflow.data.lerobot import LeRobotWriter
+from contactflow.sim.config import AppearanceRanges, CameraRanges, SimConfig
+from contactflow.sim.runner import simulate_episode
+
+
+def demo_sim_config(width: int = 64, height: int = 64, num_frames: int = 33):
+    """The SimConfig of the demo data (see the module docstring)."""
+    return SimConfig(
+        objects=("cube_small",), failure_rate=0.0, width=width, height=height, fps=8.0, num_frames=num_frames,
+        camera=CameraRanges(distance=(0.7, 0.7), azimuth_deg=(0.0, 0.0), elevation_deg=(50.0, 50.0),
+                            fov_deg=(45.0, 45.0), target_jitter=0.0),
+        appearance=AppearanceRanges(randomize_colors=True, object_saturation=(0.9, 1.0), object_value=(0.9, 1.0),
+                                    table_gray=(0.6, 0.6), light_azimuth_deg=(45.0, 45.0),
+                                    light_elevation_deg=(60.0, 60.0), ambient=(0.6, 0.6), diffuse=(0.45, 0.45),
+                                    specular=(0.1, 0.1)),
+        distractors=(0, 0))
+
+
+def generate_demo_data(out: str | Path, episodes: int, first_seed: int = 0, progress: bool = True) -> Path:
+    """Simulate ``episodes`` demo episodes (seeds ``first_seed ..``) into a LeRobot dataset at ``out``."""
+    config = demo_sim_config()
+    with LeRobotWriter(out, fps=config.fps) as writer:
+        for seed in tqdm(range(first_seed, first_seed + episodes), desc="simulate", disable=not progress):
+            writer.add_episode(simulate_episode(config, seed))
+    return Path(out)
