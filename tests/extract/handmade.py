@@ -131,7 +131,7 @@ def make_episode(folder: Path, name: str = "gantry", azimuth_deg: float = 35.0, 
         for k, c in colors.items():
             rgb[t][seg[t] == k] = c
     # ground truth: cube surface samples within 5 mm of a finger while holding
-    from contactflow.geometry.description import sample_surface
+    from contactflow.geometry.surface import sample_surface
 
     cube_v, cube_f = _box((CUBE,) * 3, np.eye(4))
     samples = sample_surface(cube_v, cube_f, 6000, seed=1)

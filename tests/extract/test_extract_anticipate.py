@@ -6,7 +6,7 @@ from contactflow.data.embodiments import get_embodiment
 from contactflow.extract.anticipate import anticipate_contact_flow, gripper_kinematics
 from contactflow.extract.robot.kinematics import episode_kinematics
 from contactflow.extract.score import score_flow
-from contactflow.geometry.description import sample_surface
+from contactflow.geometry.surface import sample_surface
 
 
 def _cube_surface(ep):

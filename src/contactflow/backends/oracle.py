@@ -92,8 +92,8 @@ class OracleDetector3D:
     def surface_of(self, obj_name: str, t: int, count: int = 4000) -> np.ndarray | None:
         """(count, 3) world-frame samples of the object's whole surface at frame t (from its mesh),
         or None when the dataset has no usable mesh."""
-        from contactflow.geometry.description import sample_surface
         from contactflow.geometry.meshes import load_object_mesh
+        from contactflow.geometry.surface import sample_surface
 
         obj = self.episode.objects[obj_name]
         if not obj.mesh_path or not self._mesh_consistent(obj_name, t):

@@ -10,8 +10,8 @@ import sys
 
 from contactflow import __version__
 from contactflow.cli.verbs import VERBS, verb_module
-from contactflow.core.errors import ContactFlowError
-from contactflow.core.optional import MissingDependencyError, missing_optional
+from contactflow.core.errors import ContactFlowError, MissingDependencyError
+from contactflow.core.optional import extra_of, missing_optional
 
 
 def build_parser(verb: str | None = None) -> argparse.ArgumentParser:
@@ -31,7 +31,7 @@ def build_parser(verb: str | None = None) -> argparse.ArgumentParser:
                 if missing is None:
                     raise
                 if verb is not None:
-                    raise MissingDependencyError(missing, f"contactflow {name}") from exc
+                    raise MissingDependencyError(missing, extra_of(missing), f"contactflow {name}") from exc
                 sub.add_parser(name, help=f"{summary} (needs '{missing}')")
                 continue
             module.register(sub)

@@ -1,14 +1,12 @@
-"""The optional dependency groups (pyproject extras) and the message for a missing one.
+"""Which pyproject extra provides each optional dependency, for naming it when it is missing.
 
-Heavy optional dependencies are imported at the top of the modules that cannot work without them
-(``model/controlnet.py`` imports diffusers); `contactflow` imports only the module of the verb it
-runs, and a missing group becomes ``MissingDependencyError`` naming the extra to install
-(docs/architecture.md, "Optional dependencies").
+Optional dependencies are imported with ``core.errors.require`` inside the function that needs
+them, or at the top of a module that cannot work without them (docs/architecture.md, "Imports");
+`contactflow` imports only the module of the verb it runs and turns a missing one into
+``MissingDependencyError`` naming the extra (``cli/main.py``).
 """
 
 from __future__ import annotations
-
-from contactflow.core.errors import ContactFlowError
 
 EXTRAS = {
     "diffusers": "model", "transformers": "model", "accelerate": "model", "peft": "model", "ftfy": "model",
@@ -18,19 +16,9 @@ EXTRAS = {
 """Top-level import name -> the extra of ``pip install 'contactflow[EXTRA]'`` that provides it."""
 
 
-class MissingDependencyError(ContactFlowError, ImportError):
-    """An optional dependency is not installed.
-
-    Args:
-        module: the top-level module that could not be imported.
-        needed_by: what needs it (a command, a function).
-    """
-
-    def __init__(self, module: str, needed_by: str):
-        self.module = module
-        extra = EXTRAS.get(module)
-        hint = f"pip install 'contactflow[{extra}]'" if extra else f"pip install {module}"
-        super().__init__(f"{needed_by} needs the optional dependency '{module}' ({hint})")
+def extra_of(module: str) -> str | None:
+    """The extra that provides top-level module ``module`` (None if it is not optional)."""
+    return EXTRAS.get(module.split(".")[0])
 
 
 def missing_optional(exc: ModuleNotFoundError) -> str | None:

@@ -42,10 +42,10 @@ from contactflow.core.atomic import (
 )
 from contactflow.core.camera import Camera
 from contactflow.core.errors import FileFormatError, ValidationError
+from contactflow.core.video import VideoAppender, VideoEncoding
 from contactflow.data.episode import CameraStream, Episode, RobotTrack
 from contactflow.data.frames import VideoFrames
 from contactflow.data.sidecar import check_name, read_episode_sidecar, read_json, write_episode_sidecar
-from contactflow.data.video_io import VideoAppender, VideoEncoding
 
 CODEBASE_VERSION = "v3.0"
 READABLE_VERSIONS = ("v2.0", "v2.1", "v3.0")

@@ -75,7 +75,7 @@ def gripper_kinematics(spec: EmbodimentSpec, T_world_tcp: np.ndarray, gripper_st
     links = sorted({g.tcp_link} | {lk for f in fingers for lk in f})
     fk = model.forward_kinematics(values, links=links)
     T_tcp0 = fk[g.tcp_link] @ make_pose(translation=np.asarray(g.tcp_offset, float))[None]
-    rel = {lk: invert_batch(T_tcp0) @ fk[lk] for lk in links}
+    rel = {lk: invert(T_tcp0) @ fk[lk] for lk in links}
     poses = {lk: T_world_tcp @ rel[lk] for lk in links}
     grip = np.array(T_world_tcp, float).copy()
     centers = []
@@ -85,15 +85,6 @@ def gripper_kinematics(spec: EmbodimentSpec, T_world_tcp: np.ndarray, gripper_st
         centers.append(np.einsum("tij,j->ti", poses[pad][:, :3, :3], c) + poses[pad][:, :3, 3])
     grip[:, :3, 3] = np.mean(centers, axis=0)
     return EpisodeKinematics(model, spec, poses, np.asarray(T_world_tcp, float), fingers, grip)
-
-
-def invert_batch(T: np.ndarray) -> np.ndarray:
-    """(T, 4, 4) rigid transforms inverted."""
-    R = np.transpose(T[:, :3, :3], (0, 2, 1))
-    out = np.broadcast_to(np.eye(4), T.shape).copy()
-    out[:, :3, :3] = R
-    out[:, :3, 3] = -np.einsum("tij,tj->ti", R, T[:, :3, 3])
-    return out
 
 
 def anticipate_contact_flow(T_world_tcp: np.ndarray, gripper_state: np.ndarray, spec: EmbodimentSpec,

@@ -1,3 +1,3 @@
-"""Robot and object geometry shared by the backends, extraction and verification: robot
-descriptions (URDF/SDF kinematic trees with link meshes, ``description``), object meshes, surface
-samples and oriented boxes (``meshes``), and a vectorized z-buffer (``zbuffer``)."""
+"""Robot and object geometry shared by the backends, extraction and the simulator: robot
+descriptions (URDF/SDF kinematic trees with link meshes, ``description``), object meshes and
+oriented boxes (``meshes``), surface samples (``surface``) and a vectorized z-buffer (``zbuffer``)."""

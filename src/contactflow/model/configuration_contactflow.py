@@ -189,13 +189,20 @@ class ModelPreset:
         return root / (self.hf_repo or self.name).replace("/", "--")
 
 
+def check_clip_frames(num_frames, temporal_factor: int = 4, field: str = "clip.num_frames", source=None) -> None:
+    """Raise ValidationError unless ``num_frames`` is ``t k + 1`` (the Wan VAE keeps frame 0 and
+    compresses each following group of ``t = temporal_factor`` frames into one latent frame).
+
+    The one check of the clip-length rule (presets, training data, loss weights)."""
+    t = temporal_factor
+    if int(num_frames) != num_frames or num_frames < 1 or (num_frames - 1) % t != 0:
+        raise ValidationError(field, f"{t}k + 1 frames (1, {t + 1}, {2 * t + 1}, ...)", repr(num_frames), source)
+
+
 def check_clip_size(preset: ModelPreset, num_frames: int, height: int, width: int, field_prefix: str = "clip",
                     source=None) -> None:
     """Raise ValidationError unless (num_frames, height, width) fit the VAE and the patch grid."""
-    t = preset.vae_temporal
-    if int(num_frames) != num_frames or num_frames < 1 or (num_frames - 1) % t != 0:
-        raise ValidationError(f"{field_prefix}.num_frames", f"{t}k + 1 frames (1, {t + 1}, {2 * t + 1}, ...)",
-                              repr(num_frames), source)
+    check_clip_frames(num_frames, preset.vae_temporal, f"{field_prefix}.num_frames", source)
     m = preset.pixel_per_token
     for name, v in (("height", height), ("width", width)):
         if int(v) != v or v <= 0 or v % m != 0:

@@ -28,6 +28,7 @@ import numpy as np
 import torch
 
 from contactflow.core.errors import FileFormatError, ValidationError
+from contactflow.model.configuration_contactflow import check_clip_frames
 
 CONTROL_SOURCES = ("contact_flow", "robot_silhouette")
 
@@ -82,8 +83,7 @@ class ClipDataConfig:
     def __post_init__(self):
         if self.control_source not in CONTROL_SOURCES:
             raise ValidationError("data.control_source", f"one of {CONTROL_SOURCES}", repr(self.control_source))
-        if int(self.num_frames) != self.num_frames or self.num_frames < 1 or (self.num_frames - 1) % 4:
-            raise ValidationError("data.num_frames", "4k + 1 frames (5, 9, 17, 49 ...)", repr(self.num_frames))
+        check_clip_frames(self.num_frames, field="data.num_frames")
         for name in ("frame_stride", "window_stride", "height", "width"):
             v = getattr(self, name)
             if int(v) != v or v < 1:

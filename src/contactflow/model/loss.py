@@ -15,6 +15,7 @@ from __future__ import annotations
 import torch
 
 from contactflow.core.errors import ValidationError
+from contactflow.model.configuration_contactflow import check_clip_frames
 
 REDUCTIONS = ("mean", "min")
 
@@ -40,9 +41,9 @@ def latent_weights(weights: torch.Tensor, temporal_factor: int, spatial_factor: 
         raise ValidationError("loss_reduce", f"one of {REDUCTIONS}", repr(reduce))
     B, T, H, W = weights.shape
     f, s = temporal_factor, spatial_factor
-    if (T - 1) % f or H % s or W % s:
-        raise ValidationError("loss weights", f"(4k+1, multiple of {s}, multiple of {s}) frames/pixels",
-                              f"{T}x{H}x{W}")
+    check_clip_frames(T, f, "loss weights frames")
+    if H % s or W % s:
+        raise ValidationError("loss weights", f"height and width multiples of {s}", f"{H}x{W}")
     groups = torch.cat([weights[:, :1].repeat(1, f, 1, 1), weights[:, 1:]], dim=1)  # (B, f T', H, W)
     groups = groups.reshape(B, -1, f, H // s, s, W // s, s)
     if reduce == "mean":

@@ -25,7 +25,7 @@ from contactflow.core.camera import Camera
 from contactflow.core.flow import ContactFlow
 from contactflow.core.transforms import pose_from_pos_quat, transform_points
 from contactflow.sim.geometry import ConvexPart, collision_parts, parts_distance
-from contactflow.sim.objects import sample_surface
+from contactflow.sim.objects import sample_object_surface
 from contactflow.sim.scene import Scene
 
 
@@ -66,7 +66,7 @@ class ContactRecorder:
     def __init__(self, scene: Scene, patch_distance: float, density_per_cm2: float, max_points: int, seed: int):
         self.scene = scene
         self.patch_distance = float(patch_distance)
-        self.samples = sample_surface(scene.target.mesh, density_per_cm2, max_points, seed)  # (M, 3) link frame
+        self.samples = sample_object_surface(scene.target.mesh, density_per_cm2, max_points, seed)  # (M, 3) link frame
         r = scene.robot
         self.finger_parts: list[list[tuple[int, list[ConvexPart]]]] = [
             [(link, collision_parts(scene.client, r.body, link)) for link in links] for links in r.finger_links]

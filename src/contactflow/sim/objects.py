@@ -16,6 +16,7 @@ import numpy as np
 
 from contactflow.core.errors import ValidationError
 from contactflow.core.transforms import compose, invert, pose_from_pos_quat
+from contactflow.geometry.surface import sample_surface
 
 
 @dataclass(frozen=True)
@@ -200,14 +201,12 @@ def visual_mesh_in_body_frame(client: int, body: int):
     return trimesh.util.concatenate(parts)
 
 
-def sample_surface(mesh, density_per_cm2: float, max_points: int, seed: int) -> np.ndarray:
-    """(M, 3) float64 points sampled uniformly by area on ``mesh`` (its frame, meters).
+def sample_object_surface(mesh, density_per_cm2: float, max_points: int, seed: int) -> np.ndarray:
+    """(M, 3) float64 points sampled uniformly by area on a trimesh ``mesh`` (its frame, meters).
 
-    ``M = clip(area_cm2 * density_per_cm2, 64, max_points)``; deterministic for a given seed.
+    ``M = clip(area_cm2 * density_per_cm2, 64, max_points)``; the points are
+    ``geometry.surface.sample_surface``'s (deterministic for a given seed).
     """
-    import trimesh
-
     area_cm2 = float(mesh.area) * 1e4
     count = int(np.clip(round(area_cm2 * density_per_cm2), 64, max_points))
-    points, _ = trimesh.sample.sample_surface(mesh, count, seed=int(seed))
-    return np.asarray(points, np.float64)
+    return sample_surface(np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces), count, int(seed))

@@ -54,7 +54,7 @@ from contactflow.extract.human.mano import (
 from contactflow.extract.human.motion import rigid_step
 from contactflow.extract.human.qc import ObjectBoxDetector2D, box_check
 from contactflow.extract.human.render import face_fingers, render_mesh
-from contactflow.geometry.description import sample_surface
+from contactflow.geometry.surface import sample_surface
 
 HAND_SOURCES = ("dataset", "estimate")
 OBJECT_SOURCES = ("mesh", "pointmap")

@@ -23,7 +23,7 @@ from contactflow.core.camera import Camera
 from contactflow.core.transforms import transform_points
 from contactflow.extract.robot.kinematics import EpisodeKinematics
 from contactflow.extract.robot.render import shift_image
-from contactflow.extract.robot.scene import ObjectModel
+from contactflow.extract.robot.scene import ObservedObject
 from contactflow.geometry.zbuffer import render_depth_ids
 
 
@@ -67,7 +67,7 @@ class FingerGeometry:
         return render_depth_ids(np.concatenate(vs), faces, np.zeros(len(faces), np.int32), camera)
 
 
-def is_front_finger(finger_center_world: np.ndarray, obj: ObjectModel, camera: Camera) -> bool:
+def is_front_finger(finger_center_world: np.ndarray, obj: ObservedObject, camera: Camera) -> bool:
     """Whether the finger is between the camera and the object: its pad center is closer to the
     camera than the center of the object's box (the visible surface alone would be biased toward
     the camera)."""
@@ -99,7 +99,8 @@ class FingerContact:
         return len(self.points_world)
 
 
-def front_finger_contact(finger_samples_world: np.ndarray, obj: ObjectModel, contact_distance: float) -> FingerContact:
+def front_finger_contact(finger_samples_world: np.ndarray, obj: ObservedObject,
+                         contact_distance: float) -> FingerContact:
     """Object points within ``contact_distance`` of the front finger's surface.
 
     ``obj`` holds the points visible in the frame plus the reference points the robot hides
@@ -117,7 +118,7 @@ def front_finger_contact(finger_samples_world: np.ndarray, obj: ObjectModel, con
     return FingerContact(obj.points_world[near[keep]], d[keep], obj.pixels[near[keep]].astype(np.int64))
 
 
-def back_finger_contact(finger_depth: np.ndarray, finger_samples_world: np.ndarray, obj: ObjectModel,
+def back_finger_contact(finger_depth: np.ndarray, finger_samples_world: np.ndarray, obj: ObservedObject,
                         camera: Camera, contact_distance: float,
                         object_surface: np.ndarray | None = None) -> FingerContact:
     """Contact of a finger behind the object, whose side of the object is never observed.

@@ -83,8 +83,9 @@ def select_interacting_object(boxes: list[Box3D], tcp_world: np.ndarray, closed:
 
 
 @dataclass
-class ObjectModel:
-    """What the contact stages know about the object at some frame.
+class ObservedObject:
+    """The object as observed at one frame: what the contact stages know about it (not the posable
+    ``extract.object_pose.ObjectModel``).
 
     Attributes:
         points_world: (N, 3) observed surface points, meters, world frame.
@@ -104,7 +105,7 @@ class ObjectModel:
 
 
 def object_model_from_observation(obs: FrameObservation, mask: np.ndarray, box: Box3D,
-                                  margin: float = 0.01) -> ObjectModel:
+                                  margin: float = 0.01) -> ObservedObject:
     """Stage 4: the pointmap inside the mask, cropped by the (grown) box.
 
     Raises:
@@ -129,10 +130,10 @@ def object_model_from_observation(obs: FrameObservation, mask: np.ndarray, box: 
     keep_mask[flat] = True
     depth = np.full(H * W, np.inf, np.float32)
     depth[flat] = obs.pointmap.reshape(-1, 3)[flat, 2]
-    return ObjectModel(pts_world, flat, keep_mask.reshape(H, W), depth.reshape(H, W), box, obs.index)
+    return ObservedObject(pts_world, flat, keep_mask.reshape(H, W), depth.reshape(H, W), box, obs.index)
 
 
-def moved_object_model(model: ObjectModel, T_new_old: np.ndarray, camera: Camera, frame: int) -> ObjectModel:
+def moved_object_model(model: ObservedObject, T_new_old: np.ndarray, camera: Camera, frame: int) -> ObservedObject:
     """The object model after a rigid motion: points moved, re-projected into the camera with a
     z-buffer (so the mask and depth stay consistent with what is in front), box moved."""
     from contactflow.core.transforms import transform_points
@@ -148,12 +149,12 @@ def moved_object_model(model: ObjectModel, T_new_old: np.ndarray, camera: Camera
     mask = np.isfinite(depth).reshape(H, W)
     b = model.box
     box = Box3D(b.label, T_new_old @ b.T_world_box, b.extents, b.score, b.source)
-    return ObjectModel(pts[inside], flat[inside], mask, depth.reshape(H, W), box, frame)
+    return ObservedObject(pts[inside], flat[inside], mask, depth.reshape(H, W), box, frame)
 
 
-def current_object_model(obs: FrameObservation, visible_mask: np.ndarray, reference: ObjectModel,
+def current_object_model(obs: FrameObservation, visible_mask: np.ndarray, reference: ObservedObject,
                          robot_mask: np.ndarray, box: Box3D, depth_tolerance: float = 0.005,
-                         margin: float = 0.01) -> ObjectModel:
+                         margin: float = 0.01) -> ObservedObject:
     """The object as seen in frame ``obs.index``: its visible points there, plus the reference
     points that the robot now hides (the paper's overlap of the object mask of the reference frame
     with the robot mask).
@@ -196,4 +197,4 @@ def current_object_model(obs: FrameObservation, visible_mask: np.ndarray, refere
     mask[pixels] = True
     depth = np.full(H * W, np.inf, np.float32)
     np.minimum.at(depth, pixels, zs)
-    return ObjectModel(pts, pixels, mask.reshape(H, W), depth.reshape(H, W), box, obs.index)
+    return ObservedObject(pts, pixels, mask.reshape(H, W), depth.reshape(H, W), box, obs.index)

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from contactflow.core.errors import FileFormatError, ValidationError
+from contactflow.core.video import VideoAppender, VideoEncoding, read_video
 from contactflow.data.frames import VideoFrames
-from contactflow.data.video_io import VideoAppender, VideoEncoding
 
 
 def _flat(i, h=32, w=48):
@@ -38,15 +38,21 @@ def test_asking_for_more_frames_than_the_file_has_is_a_file_format_error(twenty_
         VideoFrames(twenty_frames, start=18, length=5).read_all()
 
 
-def test_odd_frame_sizes_are_encoded_without_chroma_subsampling(tmp_path):
+def test_odd_frame_sizes_follow_the_one_odd_size_rule_of_whole_clips(tmp_path):
+    # the same rule as write_video: padded to even for yuv420p, true size in the tag, cropped on reading
     video = VideoAppender(tmp_path / "odd.mp4", 5, 33, 17, VideoEncoding(crf=10))
-    rng = np.random.default_rng(0)
-    frames = rng.integers(0, 255, (3, 17, 33, 3)).astype(np.uint8)
+    frames = np.zeros((3, 17, 33, 3), np.uint8)
+    frames[:, :, 16:] = 200  # right half bright: a crop at the wrong side would show up in the means
     for f in frames:
         video.append(f)
     video.close()
-    got = VideoFrames(tmp_path / "odd.mp4").read_all()
+    lazy = VideoFrames(tmp_path / "odd.mp4")
+    assert lazy.frame_shape == (17, 33, 3)
+    got = lazy.read_all()
     assert got.shape == (3, 17, 33, 3)
+    np.testing.assert_allclose(got[:, :, 20:].mean(), 200, atol=3)
+    np.testing.assert_allclose(got[:, :, :12].mean(), 0, atol=3)
+    assert read_video(tmp_path / "odd.mp4").shape == (3, 17, 33, 3)
 
 
 def test_frame_of_the_wrong_size_is_refused(tmp_path):
