@@ -90,7 +90,7 @@ def test_composite_takes_the_prediction_where_it_changes_and_grows_the_gate():
     import torch
 
     from contactflow.core.errors import ValidationError
-    from contactflow.model.world_model import composite_with_first_frame
+    from contactflow.model.decoding import composite_with_first_frame
 
     frame = torch.full((1, 3, 1, 16, 16), -0.5)
     static = torch.full((1, 3, 5, 16, 16), -0.45)  # the VAE's own (imperfect) rendering of "nothing moved"

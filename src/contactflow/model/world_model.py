@@ -15,7 +15,6 @@ context (``contactflow.model.vace``); the I2V conditioning concatenates ``[x_s, 
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -24,64 +23,23 @@ import torch
 from contactflow.core.errors import FileFormatError, MissingWeightsError, ValidationError
 from contactflow.model import flow_matching as fm
 from contactflow.model.backbone import vace_forward, wan_forward
-from contactflow.model.configuration_contactflow import DECODE_MODES, ModelPreset, check_clip_size, get_preset
+from contactflow.model.building import (
+    ParameterCounts,
+    build_branch,
+    build_scheduler,
+    build_transformer,
+    build_vae,
+    check_backbone,
+    check_branch,
+    count_parameters,
+)
+from contactflow.model.configuration_contactflow import ModelPreset, check_clip_size, get_preset
+from contactflow.model.decoding import check_decode_mode, render_modes, static_reference
 from contactflow.model.loss import latent_weights, masked_mse, pixel_weights
+from contactflow.model.sampling import control_video, sample_latents
 
 FORMAT_VERSION = 1
 MANIFEST = "contactflow.json"
-
-
-@dataclass
-class ParameterCounts:
-    """Parameter counts (numbers of scalars) of a world model's parts."""
-
-    backbone: int
-    branch: int
-    vae: int
-    text_encoder: int | None
-
-    def to_dict(self) -> dict:
-        return {"backbone": self.backbone, "branch": self.branch, "vae": self.vae, "text_encoder": self.text_encoder}
-
-
-def _count(module) -> int:
-    return 0 if module is None else sum(p.numel() for p in module.parameters())
-
-
-def build_transformer(preset: ModelPreset):
-    """A randomly initialized backbone for ``preset`` (use under ``torch.device("meta")`` for counts)."""
-    from diffusers import WanTransformer3DModel, WanVACETransformer3DModel
-
-    cls = WanVACETransformer3DModel if preset.variant == "vace" else WanTransformer3DModel
-    return cls(**preset.transformer)
-
-
-def build_branch(preset: ModelPreset, transformer):
-    """The contact-flow branch for ``transformer``: a ControlNet copy or a VACE adapter."""
-    from contactflow.model.controlnet import ContactFlowControlNet
-    from contactflow.model.vace import ContactFlowVACEAdapter
-
-    e = preset.encoder
-    common = dict(spatial_factor=preset.vae_spatial, temporal_factor=preset.vae_temporal,
-                  encoder_hidden_dim=e.hidden_dim, encoder_res_blocks=e.num_res_blocks,
-                  position_center=tuple(e.position_center), depth_scale=e.depth_scale,
-                  displacement_scale=e.displacement_scale)
-    if preset.variant == "vace":
-        return ContactFlowVACEAdapter(out_dim=preset.inner_dim, patch_size=preset.patch[1], **common)
-    return ContactFlowControlNet.from_transformer(transformer, num_layers=preset.branch_layers,
-                                                  stride=preset.branch_stride, **common)
-
-
-def build_vae(preset: ModelPreset):
-    from diffusers import AutoencoderKLWan
-
-    return AutoencoderKLWan(**preset.vae)
-
-
-def build_scheduler(preset: ModelPreset):
-    from diffusers import FlowMatchEulerDiscreteScheduler
-
-    return FlowMatchEulerDiscreteScheduler(num_train_timesteps=fm.NUM_TRAIN_TIMESTEPS, shift=preset.flow_shift)
 
 
 class ContactFlowWorldModel:
@@ -212,11 +170,11 @@ class ContactFlowWorldModel:
             need(sub)
         tcls = WanVACETransformer3DModel if preset.variant == "vace" else WanTransformer3DModel
         transformer = tcls.from_pretrained(need("transformer"), torch_dtype=dtype)
-        _check_backbone(preset, transformer, backbone_dir / "transformer")
+        check_backbone(preset, transformer, backbone_dir / "transformer")
         transformer_2 = None
         if preset.two_experts:
             transformer_2 = tcls.from_pretrained(need("transformer_2"), torch_dtype=dtype)
-            _check_backbone(preset, transformer_2, backbone_dir / "transformer_2")
+            check_backbone(preset, transformer_2, backbone_dir / "transformer_2")
         vae = AutoencoderKLWan.from_pretrained(need("vae"), torch_dtype=torch.float32)
         if preset.text_encoder is None:
             from transformers import AutoTokenizer, UMT5EncoderModel
@@ -239,7 +197,7 @@ class ContactFlowWorldModel:
                 branches.append(None)
             elif branch_dir is not None and (branch_dir / sub).is_dir():
                 b = bcls.from_pretrained(branch_dir / sub, torch_dtype=dtype)
-                _check_branch(preset, b, tr, branch_dir / sub)
+                check_branch(preset, b, tr, branch_dir / sub)
                 branches.append(b)
             else:
                 branches.append(build_branch(preset, tr))
@@ -287,10 +245,10 @@ class ContactFlowWorldModel:
     def parameter_counts(self) -> ParameterCounts:
         """Counts of backbone (both experts), branch (both), VAE and text encoder parameters."""
         return ParameterCounts(
-            backbone=_count(self.transformer) + _count(self.transformer_2),
-            branch=_count(self.branch) + _count(self.branch_2),
-            vae=_count(self.vae),
-            text_encoder=None if self.text_encoder is None else _count(self.text_encoder))
+            backbone=count_parameters(self.transformer) + count_parameters(self.transformer_2),
+            branch=count_parameters(self.branch) + count_parameters(self.branch_2),
+            vae=count_parameters(self.vae),
+            text_encoder=None if self.text_encoder is None else count_parameters(self.text_encoder))
 
     def save_pretrained(self, path: str | Path, include_backbone: bool = True, extra: dict | None = None) -> Path:
         """Write a checkpoint directory (safetensors + configs + ``contactflow.json``).
@@ -553,7 +511,6 @@ class ContactFlowWorldModel:
         Returns:
             (T, H, W, 3) uint8, or (K, T, H, W, 3) for a list / 5-D control.
         """
-
         check_decode_mode(decode)
         first = np.asarray(first_frame)
         if first.ndim != 3 or first.shape[2] != 3:
@@ -561,27 +518,9 @@ class ContactFlowWorldModel:
         H, W = first.shape[:2]
         batched = isinstance(contact_flow, (list, tuple)) or (
             isinstance(contact_flow, (np.ndarray, torch.Tensor)) and np.ndim(contact_flow) == 5)
-        control = self.control_video(contact_flow, H, W, camera=camera, splat_radius=splat_radius)
-        K, _, T = control.shape[:3]
-        check_clip_size(self.preset, T, H, W, "imagine")
-        device = self.device
-        frame = torch.from_numpy(first.astype(np.float32) / 127.5 - 1.0).permute(2, 0, 1)[None, :, None].to(device)
-        cond1 = self.first_frame_latents(frame, T)
-        cond = {k: v.expand(K, *v.shape[1:]) for k, v in cond1.items()}
-        text = self.encode_prompt([prompt or ""]).expand(K, -1, -1)
-        control = control.to(device)
-        shape = (K, *self.preset.latent_shape(T, H, W))
-        gen = torch.Generator().manual_seed(int(seed))
-        x = torch.randn(shape, generator=gen).to(device)
-        self.scheduler.set_timesteps(steps, device=device)
-        for t in self.scheduler.timesteps:
-            sigma = (t / fm.NUM_TRAIN_TIMESTEPS).expand(K).to(device)
-            v = self.velocity(x, sigma, cond, text, control, control_scale)
-            if guidance != 1.0:
-                v_u = self.velocity(x, sigma, cond, text, torch.zeros_like(control), control_scale)
-                v = v_u + guidance * (v - v_u)
-            x = self.scheduler.step(v, t, x, return_dict=False)[0]
-        x[:, :, :1] = cond["z0"].to(x)
+        control = control_video(contact_flow, H, W, camera=camera, splat_radius=splat_radius)
+        check_clip_size(self.preset, control.shape[2], H, W, "imagine")
+        x = sample_latents(self, first, control, prompt, steps, guidance, seed, control_scale)
         if return_latents:
             return x
         frames = self.render(x, first, decode)
@@ -599,131 +538,15 @@ class ContactFlowWorldModel:
         """
         return self.render_modes(latents, first_frame, (decode,), static)[decode]
 
-    @torch.no_grad()
     def render_modes(self, latents: torch.Tensor, first_frame: np.ndarray, decodes: tuple[str, ...],
                      static: torch.Tensor | None = None) -> dict:
-        """:meth:`render` under several decodings: the latents are decoded once, the static
-        reference (``"first_frame_*"`` modes) computed once or passed in; ``{mode: frames}``."""
-        for d in decodes:
-            check_decode_mode(d)
-        video = self.decode_latents(latents)  # (K, 3, T, H, W)
-        if any(d != "direct" for d in decodes):
-            frame = _frame_tensor(first_frame).to(video.device)
-            if static is None:
-                static = self.static_reference(first_frame, video.shape[2])
-            static = static.to(video.device)
-        out = {}
-        for d in decodes:
-            if d == "direct":
-                v = video
-            elif d == "first_frame_residual":
-                v = (frame + video - static).clamp(-1.0, 1.0)
-            else:
-                v = composite_with_first_frame(video, static, frame)
-            out[d] = ((v + 1.0) * 127.5).round().clamp(0, 255).to(torch.uint8).permute(0, 2, 3, 4, 1).cpu().numpy()
-        return out
+        """:meth:`render` under several decodings (``model.decoding.render_modes``); ``{mode: frames}``."""
+        return render_modes(self, latents, first_frame, decodes, static)
 
-    @torch.no_grad()
     def static_reference(self, first_frame: np.ndarray, num_frames: int) -> torch.Tensor:
-        """``D(E(S))``, (1, 3, T, H, W) in [-1, 1]: the VAE's rendering of the static clip ``S`` that
-        repeats ``first_frame`` for ``num_frames`` frames (what "nothing moved" decodes to)."""
-        frame = _frame_tensor(first_frame).to(self.device)
-        return self.decode_latents(self.encode_video(frame.expand(1, -1, num_frames, -1, -1).contiguous()))
+        """``D(E(S))`` of the static clip repeating ``first_frame`` (``model.decoding.static_reference``)."""
+        return static_reference(self, first_frame, num_frames)
 
     def control_video(self, contact_flow, height: int, width: int, camera=None, splat_radius: int = 0) -> torch.Tensor:
-        """(K, 7, T, H, W) float32 control from ContactFlow(s) or a control array; checks the size."""
-        from contactflow.core.flow import ContactFlow
-        from contactflow.core.raster import rasterize
-
-        flows = contact_flow if isinstance(contact_flow, (list, tuple)) else [contact_flow]
-        videos = []
-        for i, f in enumerate(flows):
-            if isinstance(f, ContactFlow):
-                v = rasterize(f, height, width, camera=camera, splat_radius=splat_radius).video
-            else:
-                v = f.detach().cpu().numpy() if isinstance(f, torch.Tensor) else np.asarray(f, np.float32)
-            v = np.asarray(v, np.float32)
-            if v.ndim == 4:
-                v = v[None]
-            if v.ndim != 5 or v.shape[2] != 7:
-                raise ValidationError(f"contact_flow[{i}]", "a ContactFlow or a (T, 7, H, W) control video",
-                                      f"shape {v.shape}")
-            if v.shape[-2:] != (height, width):
-                raise ValidationError(f"contact_flow[{i}]", f"a control video of {height}x{width} (the first frame)",
-                                      f"{v.shape[-2]}x{v.shape[-1]}")
-            videos.append(v)
-        T = {v.shape[1] for v in videos}
-        if len(T) != 1:
-            raise ValidationError("contact_flow", "candidates with one frame count", f"frame counts {sorted(T)}")
-        control = torch.from_numpy(np.concatenate(videos, 0)).permute(0, 2, 1, 3, 4).contiguous()
-        return control
-
-
-COMPOSITE_GATE = (0.05, 0.15)  # change (fraction of full intensity) where the gate opens / is fully open
-COMPOSITE_GROW = 2  # pixels the gate is grown by (max filter), then smoothed (3x3 mean)
-
-
-def _frame_tensor(first_frame: np.ndarray) -> torch.Tensor:
-    """(H, W, 3) uint8 -> (1, 3, 1, H, W) float32 in [-1, 1]."""
-    frame = torch.from_numpy(np.asarray(first_frame).astype(np.float32) / 127.5 - 1.0)
-    return frame.permute(2, 0, 1)[None, :, None]
-
-
-def check_decode_mode(decode: str) -> None:
-    if decode not in DECODE_MODES:
-        raise ValidationError("decode", " or ".join(repr(m) for m in DECODE_MODES), repr(decode))
-
-
-def composite_with_first_frame(video: torch.Tensor, static: torch.Tensor, frame: torch.Tensor,
-                               gate: tuple[float, float] = COMPOSITE_GATE, grow: int = COMPOSITE_GROW) -> torch.Tensor:
-    """Blend the real first frame into a decoded video wherever the video shows no change.
-
-    Args:
-        video: (K, 3, T, H, W) decoded prediction in [-1, 1].
-        static: (1, 3, T, H, W) decoding of the static clip (the first frame repeated), the VAE's
-            own rendering of "nothing moved".
-        frame: (1, 3, 1, H, W) the real first frame in [-1, 1].
-        gate: the change ``max_c |video - static| / 2`` (so 1 = full intensity range) at which the
-            gate starts to open and at which it is fully open; linear in between.
-        grow: the gate is dilated by this many pixels (so the edges of a moving object, where the
-            change fades, come from the prediction) and smoothed with a 3x3 mean.
-
-    Returns:
-        (K, 3, T, H, W): ``g * video + (1 - g) * frame``.
-    """
-    import torch.nn.functional as F
-
-    low, high = gate
-    if not 0.0 <= low < high:
-        raise ValidationError("gate", "0 <= low < high", f"{gate}")
-    change = (video - static).abs().amax(1, keepdim=True) / 2.0
-    g = ((change - low) / (high - low)).clamp(0.0, 1.0)
-    K, _, T, H, W = g.shape
-    g = g.permute(0, 2, 1, 3, 4).reshape(K * T, 1, H, W)
-    if grow > 0:
-        g = F.max_pool2d(g, 2 * grow + 1, stride=1, padding=grow)
-    g = F.avg_pool2d(g, 3, stride=1, padding=1, count_include_pad=False)
-    g = g.reshape(K, T, 1, H, W).permute(0, 2, 1, 3, 4)
-    return g * video + (1.0 - g) * frame
-
-
-def _check_backbone(preset: ModelPreset, transformer, source) -> None:
-    for key in ("in_channels", "num_layers", "num_attention_heads", "attention_head_dim"):
-        want = preset.transformer.get(key)
-        if want is not None and transformer.config[key] != want:
-            raise ValidationError(f"transformer.{key}", f"{want} (preset {preset.name})",
-                                  f"{transformer.config[key]}", source)
-
-
-def _check_branch(preset: ModelPreset, branch, transformer, source) -> None:
-    inner = transformer.config.num_attention_heads * transformer.config.attention_head_dim
-    width = branch.config.get("out_dim") or branch.config.num_attention_heads * branch.config.attention_head_dim
-    if width != inner:
-        raise ValidationError("branch width", f"{inner} (the backbone's)", f"{width}", source)
-    if preset.variant == "controlnet":
-        if branch.config.in_channels != transformer.config.in_channels:
-            raise ValidationError("branch.in_channels", f"{transformer.config.in_channels}",
-                                  f"{branch.config.in_channels}", source)
-        if branch.config.backbone_layers != transformer.config.num_layers:
-            raise ValidationError("branch.backbone_layers", f"{transformer.config.num_layers}",
-                                  f"{branch.config.backbone_layers}", source)
+        """(K, 7, T, H, W) float32 control from ContactFlow(s) or a control array (``model.sampling.control_video``)."""
+        return control_video(contact_flow, height, width, camera, splat_radius)

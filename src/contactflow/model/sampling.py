@@ -1,0 +1,78 @@
+"""Sampling: the control video a model is conditioned on, and the flow-matching Euler loop of
+``imagine`` (Wan's sign and time convention, ``contactflow.model.flow_matching``) with
+classifier-free guidance on the control.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from contactflow.core.errors import ValidationError
+from contactflow.core.flow import ContactFlow
+from contactflow.core.raster import rasterize
+from contactflow.model import flow_matching as fm
+
+
+def control_video(contact_flow, height: int, width: int, camera=None, splat_radius: int = 0) -> torch.Tensor:
+    """(K, 7, T, H, W) float32 control from ContactFlow(s) or a control array; checks the size."""
+    flows = contact_flow if isinstance(contact_flow, (list, tuple)) else [contact_flow]
+    videos = []
+    for i, f in enumerate(flows):
+        if isinstance(f, ContactFlow):
+            v = rasterize(f, height, width, camera=camera, splat_radius=splat_radius).video
+        else:
+            v = f.detach().cpu().numpy() if isinstance(f, torch.Tensor) else np.asarray(f, np.float32)
+        v = np.asarray(v, np.float32)
+        if v.ndim == 4:
+            v = v[None]
+        if v.ndim != 5 or v.shape[2] != 7:
+            raise ValidationError(f"contact_flow[{i}]", "a ContactFlow or a (T, 7, H, W) control video",
+                                  f"shape {v.shape}")
+        if v.shape[-2:] != (height, width):
+            raise ValidationError(f"contact_flow[{i}]", f"a control video of {height}x{width} (the first frame)",
+                                  f"{v.shape[-2]}x{v.shape[-1]}")
+        videos.append(v)
+    T = {v.shape[1] for v in videos}
+    if len(T) != 1:
+        raise ValidationError("contact_flow", "candidates with one frame count", f"frame counts {sorted(T)}")
+    control = torch.from_numpy(np.concatenate(videos, 0)).permute(0, 2, 1, 3, 4).contiguous()
+    return control
+
+
+@torch.no_grad()
+def sample_latents(model, first_frame: np.ndarray, control: torch.Tensor, prompt: str | None = None,
+                   steps: int = 30, guidance: float = 1.0, seed: int = 0, control_scale: float = 1.0) -> torch.Tensor:
+    """Sample (K, z, T', H', W') latents of the clips that follow ``first_frame`` under ``control``.
+
+    Args:
+        model: a ContactFlowWorldModel.
+        first_frame: (H, W, 3) uint8, sized for the model (``check_clip_size``).
+        control: (K, 7, T, H, W) float32 control video (:func:`control_video`).
+        guidance: ``v_uncond + g (v_cond - v_uncond)`` with the control zeroed for ``v_uncond``.
+        seed: noise seed (same seed, same result).
+
+    Returns:
+        The final latents; latent frame 0 is the first frame's own (``z0``).
+    """
+    K, _, T = control.shape[:3]
+    H, W = first_frame.shape[:2]
+    device = model.device
+    frame = torch.from_numpy(first_frame.astype(np.float32) / 127.5 - 1.0).permute(2, 0, 1)[None, :, None].to(device)
+    cond1 = model.first_frame_latents(frame, T)
+    cond = {k: v.expand(K, *v.shape[1:]) for k, v in cond1.items()}
+    text = model.encode_prompt([prompt or ""]).expand(K, -1, -1)
+    control = control.to(device)
+    shape = (K, *model.preset.latent_shape(T, H, W))
+    gen = torch.Generator().manual_seed(int(seed))
+    x = torch.randn(shape, generator=gen).to(device)
+    model.scheduler.set_timesteps(steps, device=device)
+    for t in model.scheduler.timesteps:
+        sigma = (t / fm.NUM_TRAIN_TIMESTEPS).expand(K).to(device)
+        v = model.velocity(x, sigma, cond, text, control, control_scale)
+        if guidance != 1.0:
+            v_u = model.velocity(x, sigma, cond, text, torch.zeros_like(control), control_scale)
+            v = v_u + guidance * (v - v_u)
+        x = model.scheduler.step(v, t, x, return_dict=False)[0]
+    x[:, :, :1] = cond["z0"].to(x)
+    return x
