@@ -20,6 +20,8 @@ from scipy.spatial import cKDTree
 
 from contactflow.backends.protocols import Box3D, FilterDecision, FrameObservation, InteractionSample
 from contactflow.core.errors import ValidationError
+from contactflow.core.transforms import invert, transform_points
+from contactflow.geometry.meshes import fit_box
 
 
 @dataclass(frozen=True)
@@ -105,8 +107,6 @@ class SupportPlaneDetector3D:
         self.min_points = min_points
 
     def detect(self, frame: FrameObservation, nouns: list[str]) -> list[Box3D]:
-        from contactflow.geometry.meshes import fit_box
-
         if frame.pointmap is None:
             raise ValidationError("frame.pointmap", "a pointmap for the geometric detector", "None")
         pts = frame.pointmap.reshape(-1, 3)
@@ -149,8 +149,6 @@ class CroppedCloudSegmenter2D:
         self.floor_clearance = floor_clearance
 
     def segment(self, frame: FrameObservation, prompt: str, box: Box3D | None = None) -> np.ndarray:
-        from contactflow.core.transforms import invert, transform_points
-
         H, W = frame.camera.height, frame.camera.width
         if box is None or frame.pointmap is None:
             return np.zeros((H, W), bool)

@@ -18,7 +18,10 @@ from pathlib import Path
 from typing import Protocol, runtime_checkable
 
 import numpy as np
+import torch
+from scipy.ndimage import map_coordinates
 from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 
 from contactflow.core.camera import Camera
 from contactflow.core.errors import MissingWeightsError, ValidationError, require
@@ -159,8 +162,6 @@ def _hand_box(uv: np.ndarray, camera: Camera, pad: float = 1.2) -> tuple[float, 
 
 def _crop(rgb: np.ndarray, cu: float, cv: float, size: float, out: int, flip: bool) -> np.ndarray:
     """(out, out, 3) float32 crop (bilinear), mirrored horizontally when ``flip``."""
-    from scipy.ndimage import map_coordinates
-
     g = (np.arange(out) + 0.5) / out - 0.5
     uu = cu + g[None, :] * size
     vv = cv + g[:, None] * size
@@ -192,8 +193,6 @@ class HACOHandContact:
         self.path = Path(checkpoint_dir) / "haco.ts"
         if not self.path.is_file():
             raise MissingWeightsError("HACO", self.path, HACO_SOURCE)
-        import torch
-
         self.torch = torch
         self.device = device
         self.crop_size = int(crop_size)
@@ -238,8 +237,6 @@ class HaMeRHandPose:
                                       hint="the folder must also hold model_config.yaml")
         hamer_models = require("hamer.models", "hamer", "HaMeR hand-pose estimation")
         self.dataset_mod = require("hamer.datasets.vitdet_dataset", "hamer", "HaMeR hand-pose estimation")
-        import torch
-
         self.torch = torch
         self.device = device
         self.model, self.model_cfg = hamer_models.load_hamer(str(self.ckpt))
@@ -249,8 +246,6 @@ class HaMeRHandPose:
     def estimate(self, rgb: np.ndarray, camera: Camera, t: int) -> list[HandPoseEstimate]:
         if self.detector is None:
             raise ValidationError("HaMeRHandPose.detector", "a hand-box detector callable", "None")
-        from scipy.spatial.transform import Rotation
-
         dets = list(self.detector(rgb))
         if not dets:
             return []

@@ -15,6 +15,8 @@ import os
 from pathlib import Path
 
 import numpy as np
+import torch
+from PIL import Image
 
 from contactflow.backends.protocols import Box3D, FilterDecision, FrameObservation, InteractionSample
 from contactflow.core.errors import MissingWeightsError, ValidationError, require
@@ -63,8 +65,6 @@ class SAM3Segmenter2D:
         self.min_score = min_score
 
     def segment(self, frame: FrameObservation, prompt: str, box: Box3D | None = None) -> np.ndarray:
-        from PIL import Image
-
         state = self.processor.set_image(Image.fromarray(np.asarray(frame.rgb, np.uint8)))
         out = self.processor.set_text_prompt(state=state, prompt=prompt)
         scores = np.asarray(out["scores"].detach().cpu().float()).reshape(-1)
@@ -121,8 +121,6 @@ class RobotInterFilter:
         self.checkpoint = _check_file("RoboInter", Path(checkpoint) if checkpoint else
                                       default_weights_dir("robointer") / "robointer.ts", ROBOINTER_SOURCE,
                                       hint="a TorchScript export of the released model")
-        import torch
-
         self.torch = torch
         self.device = device
         self.net = torch.jit.load(str(self.checkpoint), map_location=device).eval()

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import re
 
+from contactflow.core.errors import ContactFlowError, MissingWeightsError, ValidationError, require
+
 FUNCTION_WORDS = frozenset("""
 a an the this that these those my your his her its our their some any each every all both
 to into onto in on at from off of with without by for over under above below behind beside between
@@ -77,8 +79,6 @@ class SpacyNounExtractor:
     """
 
     def __init__(self, model: str | None = None):
-        from contactflow.core.errors import MissingWeightsError, require
-
         spacy = require("spacy", "nlp", "noun extraction with spaCy")
         installed = sorted(m for m in spacy.util.get_installed_models() if m.startswith("en_"))
         name = model or (installed[0] if installed else None)
@@ -102,8 +102,6 @@ class SpacyNounExtractor:
 def noun_extractor(prefer: str = "auto"):
     """The noun extractor to use: ``"spacy"``, ``"builtin"`` or ``"auto"`` (spaCy when an English
     pipeline loads, else the built-in matcher)."""
-    from contactflow.core.errors import ContactFlowError, ValidationError
-
     if prefer not in ("auto", "spacy", "builtin"):
         raise ValidationError("noun_extractor", "'auto', 'spacy' or 'builtin'", repr(prefer))
     if prefer == "builtin":

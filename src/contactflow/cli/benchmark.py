@@ -3,8 +3,13 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 from contactflow.cli.verbs import VERBS
+from contactflow.core.errors import ValidationError
+from contactflow.demo.run import MODELS_DIR
+from contactflow.evaluation.paper_table import run_benchmark
+from contactflow.metrics.evaluate import parse_metrics
 
 
 def register(subparsers) -> None:
@@ -27,13 +32,6 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    from pathlib import Path
-
-    from contactflow.core.errors import ValidationError
-    from contactflow.demo.run import MODELS_DIR
-    from contactflow.evaluation.paper_table import run_benchmark
-    from contactflow.metrics.evaluate import parse_metrics
-
     models = {}
     for spec in args.model:
         if "=" not in spec:

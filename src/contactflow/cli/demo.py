@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 from contactflow.cli.verbs import VERBS
+from contactflow.demo import DemoConfig, run_demo
 from contactflow.model.configuration_contactflow import DECODE_MODES
 
 
@@ -25,8 +26,6 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    from contactflow.demo import DemoConfig, run_demo
-
     config = DemoConfig(out=args.out, quick=args.quick, seed=args.seed, episodes_per_embodiment=args.episodes,
                         imagine_steps=args.steps, progress=not args.no_progress,
                         **({"decodes": tuple(args.decode)} if args.decode else {}))

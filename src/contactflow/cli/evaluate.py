@@ -9,6 +9,21 @@ from pathlib import Path
 
 from contactflow.cli.verbs import VERBS
 from contactflow.core.errors import ContactFlowError
+from contactflow.core.io import load_flow
+from contactflow.core.viz import overlay
+from contactflow.metrics import weights as W
+from contactflow.metrics.evaluate import (
+    FRAME_METRICS,
+    METRICS,
+    NETWORK_METRICS,
+    EvalConfig,
+    evaluate_clips,
+    load_clip_dirs,
+    load_extractors,
+    parse_metrics,
+)
+from contactflow.report import ClipEntry, write_report
+from contactflow.report.html import SimpleTable
 
 METRIC_WEIGHTS = {"lpips": ("torchvision_alexnet", "lpips_alex_lin"), "fid": ("inception_fid",),
                   "fvd": ("i3d_torchscript",), "dreamsim": ("dreamsim_ensemble",)}
@@ -49,8 +64,6 @@ def register(subparsers) -> None:
 
 
 def _download(metrics: list[str], root) -> None:
-    from contactflow.metrics import weights as W
-
     for metric in metrics:
         for name in METRIC_WEIGHTS.get(metric, ()):
             spec = W.get_spec(name)
@@ -65,11 +78,6 @@ def _download(metrics: list[str], root) -> None:
 
 
 def _overlay_videos(names, pred, flows_dir: Path):
-    try:
-        from contactflow.core.io import load_flow
-        from contactflow.core.viz import overlay
-    except ImportError as exc:
-        raise ContactFlowError(f"--flows needs contactflow.core.io and contactflow.core.viz ({exc})") from exc
     out = {}
     for name in names:
         path = flows_dir / f"{name}.cflow.safetensors"
@@ -79,16 +87,6 @@ def _overlay_videos(names, pred, flows_dir: Path):
 
 
 def run(args: argparse.Namespace) -> int:
-    from contactflow.metrics.evaluate import (
-        METRICS,
-        NETWORK_METRICS,
-        EvalConfig,
-        evaluate_clips,
-        load_clip_dirs,
-        load_extractors,
-        parse_metrics,
-    )
-
     requested = parse_metrics(args.metrics)
     wanted = list(METRICS) if requested is None else requested
     if args.download_weights:
@@ -120,10 +118,6 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _write_html(args, result, pred, gt, paths) -> None:
-    from contactflow.metrics.evaluate import FRAME_METRICS
-    from contactflow.report import ClipEntry, write_report
-    from contactflow.report.html import SimpleTable
-
     overlays = _overlay_videos(sorted(pred), pred, args.flows) if args.flows else {}
     cols = [m for m in result.metrics if m in FRAME_METRICS]
     rows = [[c.name, str(c.num_frames)] + [f"{c.mean[m]:.4g}" for m in cols] for c in result.clips]

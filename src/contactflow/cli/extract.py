@@ -6,6 +6,8 @@ import argparse
 import json
 
 from contactflow.cli.verbs import VERBS
+from contactflow.extract.robot import RobotExtractionConfig
+from contactflow.extract.runner import ExtractJob, run_extraction
 
 
 def register(subparsers) -> None:
@@ -31,9 +33,6 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from contactflow.extract.robot import RobotExtractionConfig
-    from contactflow.extract.runner import ExtractJob, run_extraction
-
     job = ExtractJob(args.dataset, args.out, args.backends, RobotExtractionConfig(camera=args.camera),
                      args.score, args.nouns)
     summary = run_extraction(job, workers=args.workers, ray_address=args.ray_address, resume=args.resume,

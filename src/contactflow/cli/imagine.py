@@ -11,8 +11,19 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
+import torch
+from PIL import Image
+
 from contactflow.cli.verbs import VERBS
-from contactflow.model.configuration_contactflow import DECODE_MODES
+from contactflow.core.errors import ValidationError
+from contactflow.core.io import load_flow
+from contactflow.core.video import write_video
+from contactflow.core.viz import overlay, side_by_side
+from contactflow.data.lerobot import LeRobotDataset
+from contactflow.model.configuration_contactflow import DECODE_MODES, PRESETS
+from contactflow.model.dataset import resize_crop_rgb, resize_plan
+from contactflow.model.world_model import ContactFlowWorldModel
 
 
 def register(subparsers) -> None:
@@ -43,30 +54,16 @@ def register(subparsers) -> None:
 
 def load_world_model(spec: str, preset: str | None = None, base: str | None = None):
     """A ContactFlowWorldModel from a directory or a preset name."""
-    from contactflow.model.configuration_contactflow import PRESETS
-    from contactflow.model.world_model import ContactFlowWorldModel
-
     if Path(spec).is_dir():
         return ContactFlowWorldModel.from_pretrained(spec, preset=preset, base=base)
     if spec in PRESETS:
         if PRESETS[spec].hf_repo is not None:
             return ContactFlowWorldModel.from_pretrained(PRESETS[spec].default_weights_dir(), preset=spec)
         return ContactFlowWorldModel.from_preset(spec)
-    from contactflow.core.errors import ValidationError
-
     raise ValidationError("--model", f"a model directory or one of {sorted(PRESETS)}", repr(spec))
 
 
 def run(args) -> int:
-    import numpy as np
-    import torch
-
-    from contactflow.core.errors import ValidationError
-    from contactflow.core.io import load_flow
-    from contactflow.core.video import write_video
-    from contactflow.core.viz import overlay, side_by_side
-    from contactflow.model.dataset import resize_crop_rgb, resize_plan
-
     torch.set_num_threads(1)
     model = load_world_model(args.model, args.preset, args.base)
     preset = model.preset
@@ -75,8 +72,6 @@ def run(args) -> int:
     real = None
     src = Path(args.first_frame)
     if src.is_dir():
-        from contactflow.data.lerobot import LeRobotDataset
-
         ds = LeRobotDataset(src)
         episode = ds.load_episode(int(args.episode) if (args.episode or "0").isdigit() else args.episode)
         stream = episode.camera_stream(args.camera)
@@ -87,8 +82,6 @@ def run(args) -> int:
         if flow is None:
             raise ValidationError("--flow", "a flow file (the episode has no ground-truth contact_patch)", "none")
     else:
-        from PIL import Image
-
         if not args.flow:
             raise ValidationError("--flow", "a .cflow.safetensors file for an image first frame", "none")
         first_src = np.asarray(Image.open(src).convert("RGB"))

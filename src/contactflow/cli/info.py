@@ -9,6 +9,7 @@ from pathlib import Path
 
 from contactflow.cli.verbs import VERBS
 from contactflow.core.errors import ContactFlowError, FileFormatError
+from contactflow.core.io import load_flow
 
 
 def register(subparsers) -> None:
@@ -26,8 +27,6 @@ def register(subparsers) -> None:
 
 def flow_summary(path: Path) -> dict:
     """JSON-serializable summary of a contact flow file."""
-    from contactflow.core.io import load_flow
-
     flow = load_flow(path)
     cam = flow.camera
     return {

@@ -7,9 +7,14 @@ import json
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
+from contactflow.cli.info import _lerobot_dataset_class
 from contactflow.cli.verbs import VERBS
 from contactflow.core.errors import ValidationError
+from contactflow.core.io import load_flow
+from contactflow.core.video import read_video, write_gif, write_video
+from contactflow.core.viz import export_rerun, overlay
 
 
 def register(subparsers) -> None:
@@ -36,8 +41,6 @@ def register(subparsers) -> None:
 
 
 def _episode_frames(root: Path, episode: str, camera: str | None) -> np.ndarray:
-    from contactflow.cli.info import _lerobot_dataset_class
-
     dataset = _lerobot_dataset_class(root)(root)
     ep = dataset.load_episode(int(episode) if str(episode).isdigit() else episode)
     return np.asarray(ep.camera_stream(camera).rgb.read_all())
@@ -46,8 +49,6 @@ def _episode_frames(root: Path, episode: str, camera: str | None) -> np.ndarray:
 def load_background(rgb_path: Path | None, flow, episode: str = "0", camera: str | None = None) -> np.ndarray:
     """(T, H, W, 3) uint8 frames to draw on: the first T frames of a video, of a dataset episode's
     camera, or black frames at the flow camera's size."""
-    from contactflow.core.video import read_video
-
     T = flow.num_frames
     if rgb_path is None:
         if flow.camera is None:
@@ -61,12 +62,6 @@ def load_background(rgb_path: Path | None, flow, episode: str = "0", camera: str
 
 
 def run(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
-    from contactflow.core.io import load_flow
-    from contactflow.core.video import write_gif, write_video
-    from contactflow.core.viz import export_rerun, overlay
-
     steps = ["load", "draw", "mp4"] + (["gif"] if args.gif else []) + (["rrd"] if args.rrd else [])
     bar = tqdm(total=len(steps), desc="render", unit="step", disable=args.json)
     flow = load_flow(args.flow_file)

@@ -9,12 +9,16 @@ import json
 import sys
 import time
 
+from tqdm import tqdm
+
 from contactflow.cli.verbs import VERBS
+from contactflow.core.errors import ValidationError
+from contactflow.data.lerobot import LeRobotWriter
+from contactflow.sim.batch import simulate_many, summarize
+from contactflow.sim.config import FAILURE_MODES, SimConfig
 
 
 def register(subparsers) -> None:
-    from contactflow.sim.config import FAILURE_MODES
-
     p = subparsers.add_parser(
         "simulate", help=VERBS["simulate"],
         description="Simulate scripted pick-and-place episodes in pybullet and write them as a LeRobot "
@@ -45,8 +49,6 @@ def register(subparsers) -> None:
 
 
 def build_config(args: argparse.Namespace):
-    from contactflow.sim.config import SimConfig
-
     kw = dict(embodiment=args.embodiment, failure_rate=args.failure_rate, failure_modes=tuple(args.failure_modes),
               width=args.width, height=args.height, fps=args.fps, num_frames=args.frames,
               distractors=tuple(args.distractors), num_exterior_cameras=args.cameras, wrist_camera=args.wrist_camera)
@@ -56,12 +58,6 @@ def build_config(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
-    from contactflow.core.errors import ValidationError
-    from contactflow.data.lerobot import LeRobotWriter
-    from contactflow.sim.batch import simulate_many, summarize
-
     if args.episodes < 1:
         raise ValidationError("--episodes", "a positive number of episodes", repr(args.episodes))
     if args.workers < 1:

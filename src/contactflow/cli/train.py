@@ -3,9 +3,16 @@ multi-GPU / multi-node). CONFIG is a preset name or a YAML/JSON TrainConfig; fla
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
+import torch
+
 from contactflow.cli.verbs import VERBS
+from contactflow.core.errors import ValidationError
+from contactflow.model.configuration_train import TrainConfig
+from contactflow.model.dataset import ContactFlowClipDataset, precompute_latents
+from contactflow.model.train import load_model, train
 
 
 def register(subparsers) -> None:
@@ -43,11 +50,6 @@ def _value(text: str):
 
 
 def build_config(args):
-    import dataclasses
-
-    from contactflow.core.errors import ValidationError
-    from contactflow.model.configuration_train import TrainConfig
-
     config = TrainConfig.load(args.config)
     d = config.to_dict()
     flags = {"weights": args.weights, "output_dir": args.output, "max_steps": args.max_steps,
@@ -78,17 +80,8 @@ def build_config(args):
 
 
 def run(args) -> int:
-    import dataclasses
-
-    from contactflow.model.train import train
-
     config = build_config(args)
     if args.precompute_latents:
-        import torch
-
-        from contactflow.model.dataset import ContactFlowClipDataset, precompute_latents
-        from contactflow.model.train import load_model
-
         torch.set_num_threads(max(1, config.num_threads))
         model = load_model(config)
         data = dataclasses.replace(config.data, latents_dir=None)

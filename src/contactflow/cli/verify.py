@@ -4,8 +4,16 @@ against what really happens when every candidate is executed."""
 from __future__ import annotations
 
 import json
+from dataclasses import replace
+from pathlib import Path
 
 from contactflow.cli.verbs import VERBS
+from contactflow.core.atomic import atomic_write_json
+from contactflow.demo.config import HELDOUT_SEED_BASE
+from contactflow.demo.run import MODELS_DIR
+from contactflow.demo.scenes import demo_sim_config
+from contactflow.model.world_model import ContactFlowWorldModel
+from contactflow.verify.sim import measure_verifier
 
 
 def register(subparsers) -> None:
@@ -24,26 +32,14 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    from dataclasses import replace
-    from pathlib import Path
-
-    from contactflow.demo.config import HELDOUT_SEED_BASE
-    from contactflow.demo.run import MODELS_DIR
-    from contactflow.demo.scenes import demo_sim_config
-    from contactflow.verify.sim import measure_verifier
-
     model = args.model
     if model != "simulator":
-        from contactflow.model.world_model import ContactFlowWorldModel
-
         path = Path(model) if Path(model).is_dir() else MODELS_DIR / model
         model = ContactFlowWorldModel.from_pretrained(path)
     config = replace(demo_sim_config(), embodiment=args.embodiment)
     seeds = [HELDOUT_SEED_BASE + 500_000 + args.seed + i for i in range(args.scenes)]
     result = measure_verifier(model, config, seeds, steps=args.steps, progress=not args.no_progress)
     if args.out:
-        from contactflow.core.atomic import atomic_write_json
-
         atomic_write_json(args.out, result)
     if args.json:
         print(json.dumps(result, indent=2))

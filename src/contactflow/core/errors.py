@@ -3,6 +3,7 @@ the file (where there is one), the field, what was expected and what was found."
 
 from __future__ import annotations
 
+import importlib
 from pathlib import Path
 
 
@@ -68,8 +69,6 @@ class MissingDependencyError(ContactFlowError, ImportError):
 
 def require(module: str, extra: str, purpose: str):
     """Import an optional module or raise MissingDependencyError naming the extra to install."""
-    import importlib
-
     try:
         return importlib.import_module(module)
     except ImportError as exc:  # pragma: no cover - depends on the environment

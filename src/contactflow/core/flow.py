@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from contactflow.core.camera import Camera
 from contactflow.core.errors import ValidationError
@@ -246,8 +247,6 @@ class ContactFlow:
         of the same agent within ``match_radius`` meters; where no match exists the chain stops
         (the motion after that is unknown and counted as zero). ``fps`` becomes ``fps / stride``.
         """
-        from scipy.spatial import cKDTree
-
         if int(stride) != stride or stride < 1:
             raise ValidationError("stride", "a positive integer", repr(stride))
         stride = int(stride)

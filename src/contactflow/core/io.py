@@ -21,6 +21,8 @@ import struct
 from pathlib import Path
 
 import numpy as np
+import safetensors.numpy
+from safetensors import SafetensorError
 
 from contactflow.core.atomic import atomic_write_bytes
 from contactflow.core.camera import Camera
@@ -36,8 +38,6 @@ METADATA_KEYS = ("format", "version", "fps", "camera", "agents", "coordinate_fra
 
 def encode_flow(flow: ContactFlow) -> bytes:
     """The file contents of ``flow`` (safetensors bytes)."""
-    import safetensors.numpy
-
     tensors = {
         "points": np.ascontiguousarray(flow.points, np.float32),
         "offsets": np.ascontiguousarray(flow.offsets, np.int64),
@@ -116,9 +116,6 @@ def _json_field(path: Path, meta: dict, key: str):
 
 def decode_flow(data: bytes, path: str | Path = "<bytes>") -> ContactFlow:
     """Parse and validate file contents (see :func:`load_flow`)."""
-    import safetensors.numpy
-    from safetensors import SafetensorError
-
     path = Path(path)
     header = _read_header(path, data)
     meta = header["__metadata__"]

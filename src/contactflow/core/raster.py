@@ -28,6 +28,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 
 from contactflow.core.camera import Camera
 from contactflow.core.errors import ValidationError
@@ -180,8 +181,6 @@ def rasterize(
 
 def _nearest_per_pixel_torch(pixel, depth, weight):
     """Torch twin of :func:`_nearest_per_pixel` (same winners, same order of evaluation)."""
-    import torch
-
     order = torch.sort(pixel, stable=True).indices
     sorted_pixel = pixel[order]
     starts = torch.ones_like(sorted_pixel, dtype=torch.bool)
@@ -227,8 +226,6 @@ def rasterize_points_torch(
         A :class:`Raster` whose ``video`` (T, 7, H, W) float32 and ``valid`` (T, H, W) bool are
         tensors on ``points.device`` (``camera`` is None).
     """
-    import torch
-
     height, width, splat_radius = _check_size(height, width, splat_radius)
     device = points.device
     # float64 keeps the pixel assignment identical to the numpy path; MPS has no float64
@@ -291,8 +288,6 @@ def rasterize_torch(
     the numpy path. Data loaders holding packed points as tensors call
     :func:`rasterize_points_torch` directly.
     """
-    import torch
-
     height, width, splat_radius = _check_size(height, width, splat_radius)
     pts, cam = prepare(flow, height, width, camera)
     points = torch.from_numpy(np.array(pts, np.float32)).to(device)

@@ -20,10 +20,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from PIL import Image, ImageDraw, ImageFont
 
 from contactflow.core.atomic import atomic_path
 from contactflow.core.camera import Camera
-from contactflow.core.errors import ValidationError
+from contactflow.core.errors import ValidationError, require
 from contactflow.core.flow import ContactFlow
 from contactflow.core.raster import rasterize
 from contactflow.core.video import check_frames
@@ -156,8 +157,6 @@ def side_by_side(*videos: np.ndarray, labels: list[str] | None = None, gap: int 
     Returns:
         (T, max H_i, sum W_i + gap * (n - 1), 3) uint8.
     """
-    from PIL import Image, ImageDraw, ImageFont
-
     if not videos:
         raise ValidationError("videos", "at least one video", "none")
     vids = [check_frames(v, f"videos[{i}]") for i, v in enumerate(videos)]
@@ -203,8 +202,6 @@ def export_rerun(path: str | Path, flow: ContactFlow, rgb: np.ndarray | None = N
         flow: the clip.
         rgb: optional (T, H, W, 3) uint8 frames shown in the camera view.
     """
-    from contactflow.core.errors import require
-
     rr = require("rerun", "viz", "exporting contact flow to rerun")
     if rgb is not None:
         rgb = check_frames(rgb, "rgb")

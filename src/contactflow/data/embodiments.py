@@ -7,7 +7,10 @@ gripper is a new entry here, not a new code path. Every number below was measure
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
+
+from contactflow.core.errors import ValidationError
 
 
 @dataclass(frozen=True)
@@ -96,7 +99,6 @@ class EmbodimentSpec:
         """Absolute path of the description file."""
         if not self.in_pybullet_data:
             return self.description_file
-        import os
 
         import pybullet_data
 
@@ -119,8 +121,6 @@ def register_embodiment(spec: EmbodimentSpec) -> EmbodimentSpec:
 
 def get_embodiment(name: str) -> EmbodimentSpec:
     """The registered embodiment called ``name`` (ValidationError listing the known ones)."""
-    from contactflow.core.errors import ValidationError
-
     if name not in EMBODIMENTS:
         raise ValidationError("embodiment", f"one of {sorted(EMBODIMENTS)}", repr(name))
     return EMBODIMENTS[name]

@@ -30,6 +30,7 @@ import pickle
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from contactflow.core.errors import FileFormatError
 
@@ -63,8 +64,6 @@ def _numpy_reconstruct():
 
 
 def _safe_load_from_bytes(b: bytes):
-    import torch
-
     return torch.load(io.BytesIO(b), weights_only=True)
 
 

@@ -34,6 +34,8 @@ import zipfile
 from pathlib import Path
 
 import numpy as np
+from safetensors import SafetensorError
+from safetensors.numpy import load_file, save_file
 
 from contactflow.core.atomic import atomic_path, atomic_write_json
 from contactflow.core.camera import Camera
@@ -210,7 +212,6 @@ def write_episode_sidecar(directory: str | Path, episode: Episode, depth_dtype: 
         file = f"ground_truth/{k:02d}.cflow.safetensors"
         save_flow(directory / file, flow)
         ground_truth[name] = file
-    from safetensors.numpy import save_file
 
     with atomic_path(directory / "arrays.safetensors") as tmp:
         save_file({k: np.ascontiguousarray(np.asarray(v, np.float64)) for k, v in arrays.items()}, str(tmp))
@@ -258,9 +259,6 @@ def read_episode_sidecar(directory: str | Path, rgb: dict[str, FrameSource]) -> 
         FileFormatError: a sidecar file is missing, malformed or of an unknown version.
         ValidationError: the stored arrays disagree with each other or with the videos.
     """
-    from safetensors import SafetensorError
-    from safetensors.numpy import load_file
-
     directory = Path(directory)
     meta_path = directory / "episode.json"
     meta = read_json(meta_path)

@@ -14,8 +14,17 @@ import json
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
+from contactflow.core.atomic import atomic_write_json
 from contactflow.core.errors import ValidationError
+from contactflow.core.viz import overlay
+from contactflow.metrics.evaluate import METRICS, evaluate_clips, load_extractors
+from contactflow.metrics.table import Table, TableRow
+from contactflow.model.checkpoint import checkpoint_control_source
+from contactflow.model.dataset import ClipDataConfig, ContactFlowClipDataset, silhouette_control
+from contactflow.model.world_model import ContactFlowWorldModel
+from contactflow.report.html import ClipEntry, write_report
 
 BASELINE = "copy frame 0"
 
@@ -37,17 +46,6 @@ def run_benchmark(models: dict[str, str | Path], dataset: str | Path, out: str |
         episodes: episode ids or indices to use (default all).
         flow_dir: contact flows from an extraction run instead of the dataset's ground truth.
     """
-    from tqdm import tqdm
-
-    from contactflow.core.atomic import atomic_write_json
-    from contactflow.core.viz import overlay
-    from contactflow.metrics.evaluate import METRICS, evaluate_clips, load_extractors
-    from contactflow.metrics.table import Table, TableRow
-    from contactflow.model.checkpoint import checkpoint_control_source
-    from contactflow.model.dataset import ClipDataConfig, ContactFlowClipDataset, silhouette_control
-    from contactflow.model.world_model import ContactFlowWorldModel
-    from contactflow.report.html import ClipEntry, write_report
-
     if not models:
         raise ValidationError("models", "at least one NAME=CHECKPOINT", "none")
     loaded = {name: ContactFlowWorldModel.from_pretrained(path) for name, path in models.items()}

@@ -21,16 +21,20 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from contactflow.backends import OracleDetector3D
 from contactflow.core.camera import Camera
 from contactflow.core.errors import ValidationError
 from contactflow.core.flow import ContactFlow
 from contactflow.core.transforms import invert, make_pose, transform_points
 from contactflow.core.validate import check_array
-from contactflow.data.embodiments import EmbodimentSpec
+from contactflow.data.embodiments import EmbodimentSpec, get_embodiment
+from contactflow.data.lerobot import LeRobotDataset
 from contactflow.extract.hough import HoughParams
 from contactflow.extract.robot.contact import FingerGeometry
 from contactflow.extract.robot.kinematics import EpisodeKinematics
 from contactflow.extract.robot.tracks import FramePoints, assign_track_ids, displacements
+from contactflow.extract.score import aggregate_scores, score_flow
+from contactflow.geometry.description import load_robot_model
 
 
 @dataclass(frozen=True)
@@ -59,8 +63,6 @@ def gripper_kinematics(spec: EmbodimentSpec, T_world_tcp: np.ndarray, gripper_st
     """Finger link poses for a planned TCP trajectory: the gripper's own forward kinematics
     (opening joints from the state, held joints at their positions, arm joints irrelevant) hung
     from ``T_world_tcp``."""
-    from contactflow.geometry.description import load_robot_model
-
     model = load_robot_model(spec.resolve_path(), mesh_source, 0.02)
     g = spec.gripper
     T = len(T_world_tcp)
@@ -168,11 +170,6 @@ def score_dataset(dataset: str, samples: int = 6000) -> dict:
     """Anticipate every episode of a simulator dataset from its recorded TCP trajectory and gripper
     state, with the dataset's object mesh at its first-frame pose as the recovered model, and
     score against the ground-truth patch (episodes without a usable mesh are left out)."""
-    from contactflow.backends import OracleDetector3D
-    from contactflow.data.embodiments import get_embodiment
-    from contactflow.data.lerobot import LeRobotDataset
-    from contactflow.extract.score import aggregate_scores, score_flow
-
     ds = LeRobotDataset(dataset)
     per, skipped = [], []
     for i in range(len(ds)):

@@ -10,6 +10,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from contactflow.core.io import load_flow
+from contactflow.data.lerobot import LeRobotDataset
+from contactflow.extract.robot.output import output_paths
+from contactflow.extract.score import object_frame_flow_distance
+
 
 def invariance(dataset_a: str, out_a: str, dataset_b: str, out_b: str, source: str = "extracted") -> dict:
     """Per-pair and mean object-frame distances between the flows of two runs.
@@ -18,11 +23,6 @@ def invariance(dataset_a: str, out_a: str, dataset_b: str, out_b: str, source: s
         source: ``"extracted"`` (the runs' flow files) or ``"ground_truth"`` (the datasets' own
             contact patches, the floor the extraction is compared with).
     """
-    from contactflow.core.io import load_flow
-    from contactflow.data.lerobot import LeRobotDataset
-    from contactflow.extract.robot.output import output_paths
-    from contactflow.extract.score import object_frame_flow_distance
-
     da, db = LeRobotDataset(dataset_a), LeRobotDataset(dataset_b)
     pairs = []
     for i in range(min(len(da), len(db))):

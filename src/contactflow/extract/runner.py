@@ -17,14 +17,21 @@ from __future__ import annotations
 import multiprocessing
 import time
 import traceback
+from collections import Counter
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from tqdm import tqdm
+
 from contactflow.core.atomic import Manifest
-from contactflow.core.errors import ContactFlowError, ValidationError
+from contactflow.core.errors import ContactFlowError, ValidationError, require
+from contactflow.data.lerobot import LeRobotDataset
+from contactflow.extract.robot import EpisodeSkipped, RobotBackends, extract_robot_episode
+from contactflow.extract.robot.output import write_outputs
+from contactflow.extract.score import aggregate_scores, score_flow
 
 MANIFEST = "manifest.jsonl"
 FINAL_STATUSES = ("done", "skipped", "rejected")
@@ -53,9 +60,6 @@ class ExtractJob:
 
 def extract_one(job: ExtractJob, index: int) -> dict:
     """Process one episode (runs in a worker); never raises for a bad episode."""
-    from contactflow.extract.robot import EpisodeSkipped, RobotBackends, extract_robot_episode
-    from contactflow.extract.robot.output import write_outputs
-
     t0 = time.perf_counter()
     rec: dict = {"index": int(index)}
     try:
@@ -83,8 +87,6 @@ def extract_one(job: ExtractJob, index: int) -> dict:
                           "seconds": time.perf_counter() - t0}
         status = res.qc["status"]
         if job.score and "contact_patch" in episode.ground_truth:
-            from contactflow.extract.score import score_flow
-
             res.qc["score"] = score_flow(res.flow, episode.ground_truth["contact_patch"])
             rec["score"] = res.qc["score"]
         if status == "done":
@@ -108,8 +110,6 @@ _DATASETS: dict[str, object] = {}
 
 
 def _dataset(root: str):
-    from contactflow.data.lerobot import LeRobotDataset
-
     if root not in _DATASETS:
         _DATASETS[root] = LeRobotDataset(root)
     return _DATASETS[root]
@@ -125,8 +125,6 @@ class RunSummary:
     seconds: float = 0.0
 
     def to_dict(self) -> dict:
-        from collections import Counter
-
         final = {}
         for r in self.records:  # the last record of an id wins (a retry after failure)
             final[r["id"]] = r
@@ -141,8 +139,6 @@ class RunSummary:
                "noun_extractors": sorted({r["noun_extractor"] for r in recs if r.get("noun_extractor")})}
         scored = [r for r in recs if r.get("score")]
         if scored:
-            from contactflow.extract.score import aggregate_scores
-
             by = {}
             for r in scored:
                 by.setdefault(r.get("embodiment") or "unknown", []).append(r["score"])
@@ -183,8 +179,6 @@ def run_extraction(job: ExtractJob, workers: int = 1, ray_address: str | None = 
     todo = [i for i, e in enumerate(ids) if e not in finished]
     bar = None
     if progress:
-        from tqdm import tqdm
-
         bar = tqdm(total=len(ids), initial=len(ids) - len(todo), desc="extracting", unit="episode")
 
     def accept(rec: dict):
@@ -276,8 +270,6 @@ def _run_pool(job: ExtractJob, todo: list[int], workers: int, max_restarts: int,
 
 
 def _run_ray(job: ExtractJob, todo: list[int], address: str, workers: int, accept) -> None:
-    from contactflow.core.errors import require
-
     ray = require("ray", "distributed", "running extraction on Ray")
     started = False
     if not ray.is_initialized():

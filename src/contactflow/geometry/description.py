@@ -18,8 +18,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from contactflow.core.errors import FileFormatError, ValidationError, require
+from contactflow.core.transforms import make_pose
 from contactflow.geometry.surface import sample_surface
 
 MOVABLE = ("revolute", "continuous", "prismatic")
@@ -230,8 +232,6 @@ def sdf_to_urdf(sdf_path: str | Path) -> str:
         raise FileFormatError(sdf_path, "no <model> element")
 
     def pose_of(el) -> np.ndarray:
-        from contactflow.core.transforms import make_pose
-
         p = el.find("pose") if el is not None else None
         vals = [float(x) for x in p.text.split()] if p is not None and p.text else [0.0] * 6
         x, y, z, r, pi, ya = vals
@@ -242,8 +242,6 @@ def sdf_to_urdf(sdf_path: str | Path) -> str:
         return make_pose(R, np.array([x, y, z]))
 
     def origin_xml(T: np.ndarray) -> str:
-        from scipy.spatial.transform import Rotation
-
         rpy = Rotation.from_matrix(T[:3, :3]).as_euler("xyz")
         return (f'<origin xyz="{T[0, 3]:.9g} {T[1, 3]:.9g} {T[2, 3]:.9g}" '
                 f'rpy="{rpy[0]:.9g} {rpy[1]:.9g} {rpy[2]:.9g}"/>')

@@ -10,6 +10,7 @@ import numpy as np
 
 from contactflow.core.errors import FileFormatError, require
 from contactflow.core.transforms import make_pose
+from contactflow.geometry.description import load_robot_model
 
 
 @functools.lru_cache(maxsize=64)
@@ -23,8 +24,6 @@ def load_object_mesh(path: str, scale: float = 1.0) -> tuple[np.ndarray, np.ndar
     if not p.is_file():
         raise FileFormatError(p, "object mesh not found")
     if p.suffix.lower() in (".urdf", ".sdf"):
-        from contactflow.geometry.description import load_robot_model
-
         model = load_robot_model(str(p), "visual", 0.0)
         fk = model.forward_kinematics({})
         vs, fs, n = [], [], 0

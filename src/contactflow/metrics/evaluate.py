@@ -17,6 +17,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+from PIL import Image, UnidentifiedImageError
+from tqdm import tqdm
 
 from contactflow.core.errors import (
     ContactFlowError,
@@ -25,6 +27,7 @@ from contactflow.core.errors import (
     MissingWeightsError,
     ValidationError,
 )
+from contactflow.core.video import read_video
 from contactflow.metrics.dreamsim import Embedder, dreamsim_frames, load_dreamsim
 from contactflow.metrics.features import FeatureExtractor
 from contactflow.metrics.fid import fid as fid_score
@@ -286,8 +289,6 @@ def evaluate_clips(
 
     iterator = names
     if progress:
-        from tqdm import tqdm
-
         iterator = tqdm(names, desc="evaluate", unit="clip")
     clips = []
     for n in iterator:
@@ -363,14 +364,10 @@ def list_clips(directory: str | Path, what: str = "clips") -> dict[str, Path]:
 
 
 def _read_video(path: Path) -> np.ndarray:
-    from contactflow.core.video import read_video
-
     return np.asarray(read_video(path))
 
 
 def _read_image(path: Path) -> np.ndarray:
-    from PIL import Image, UnidentifiedImageError
-
     try:
         with Image.open(path) as im:
             return np.asarray(im)

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import hashlib
 import os
+import shutil
+import urllib.request
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -163,9 +165,6 @@ def download(spec: WeightSpec | str, root: str | Path | None = None, timeout_s: 
     The file is written to a temporary name, checked against the registered sha256 (when known),
     then renamed into place. Folder specs (archives to unpack) are not downloaded automatically.
     """
-    import shutil
-    import urllib.request
-
     spec = get_spec(spec) if isinstance(spec, str) else spec
     if spec.is_folder:
         raise ContactFlowError(f"'{spec.name}' is a folder of files; fetch {spec.url} and unpack it into "

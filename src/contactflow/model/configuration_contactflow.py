@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import ClassVar
@@ -183,8 +184,6 @@ class ModelPreset:
 
     def default_weights_dir(self) -> Path:
         """Where real weights are looked for when no path is given: ``$CONTACTFLOW_MODELS/<repo>``."""
-        import os
-
         root = Path(os.environ.get("CONTACTFLOW_MODELS", Path.home() / ".cache" / "contactflow" / "models"))
         return root / (self.hf_repo or self.name).replace("/", "--")
 

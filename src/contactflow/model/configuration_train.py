@@ -7,7 +7,8 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from contactflow.core.errors import FileFormatError, ValidationError
+from contactflow.core.errors import FileFormatError, ValidationError, require
+from contactflow.model.configuration_contactflow import PRESETS
 from contactflow.model.dataset import ClipDataConfig
 
 TRAINABLE = ("branch", "all")
@@ -121,8 +122,6 @@ class TrainConfig:
     @classmethod
     def load(cls, path_or_preset: str) -> TrainConfig:
         """A preset name (defaults for that preset) or a YAML / JSON file of this dataclass."""
-        from contactflow.model.configuration_contactflow import PRESETS
-
         if path_or_preset in PRESETS:
             return cls(preset=path_or_preset)
         path = Path(path_or_preset)
@@ -132,8 +131,6 @@ class TrainConfig:
         text = path.read_text()
         try:
             if path.suffix.lower() in (".yaml", ".yml"):
-                from contactflow.core.errors import require
-
                 d = require("yaml", "model", "YAML training configs").safe_load(text)
             else:
                 d = json.loads(text)

@@ -25,6 +25,7 @@ from diffusers.models.transformers.transformer_wan import (
 )
 from torch import nn
 
+from contactflow.core.errors import ValidationError
 from contactflow.model.backbone import embed_inputs, run_block
 from contactflow.model.encoder import ContactFlowEncoder
 
@@ -150,8 +151,6 @@ class ContactFlowControlNet(ModelMixin, ConfigMixin):
             self, hidden_states, timestep, encoder_hidden_states, encoder_hidden_states_image)
         control_tokens = self.control_encoder(control)
         if control_tokens.shape[1] != tokens.shape[1]:
-            from contactflow.core.errors import ValidationError
-
             raise ValidationError("control", f"a control video giving {tokens.shape[1]} tokens (the clip's grid)",
                                   f"{control_tokens.shape[1]} tokens from shape {tuple(control.shape)}")
         tokens = tokens + control_tokens.to(tokens.dtype)

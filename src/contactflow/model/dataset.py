@@ -19,6 +19,7 @@ under it is.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -26,8 +27,15 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from PIL import Image
+from safetensors.torch import load_file, save_file
+from tqdm import tqdm
 
+from contactflow.core.atomic import atomic_path, atomic_write_bytes
 from contactflow.core.errors import FileFormatError, ValidationError
+from contactflow.core.io import load_flow
+from contactflow.core.raster import rasterize
+from contactflow.data.lerobot import LeRobotDataset
 from contactflow.model.configuration_contactflow import check_clip_frames
 
 CONTROL_SOURCES = ("contact_flow", "robot_silhouette")
@@ -102,8 +110,6 @@ def resize_plan(src_width: int, src_height: int, width: int, height: int) -> tup
 
 
 def resize_crop_rgb(frame: np.ndarray, rw: int, rh: int, left: int, top: int, width: int, height: int) -> np.ndarray:
-    from PIL import Image
-
     img = Image.fromarray(frame)
     if img.size != (rw, rh):
         img = img.resize((rw, rh), Image.Resampling.BOX if rw < frame.shape[1] else Image.Resampling.BILINEAR)
@@ -111,8 +117,6 @@ def resize_crop_rgb(frame: np.ndarray, rw: int, rh: int, left: int, top: int, wi
 
 
 def resize_crop_mask(mask: np.ndarray, rw: int, rh: int, left: int, top: int, width: int, height: int) -> np.ndarray:
-    from PIL import Image
-
     img = Image.fromarray(mask.astype(np.float32))
     if img.size != (rw, rh):
         img = img.resize((rw, rh), Image.Resampling.BOX)
@@ -129,8 +133,6 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
     """
 
     def __init__(self, config: ClipDataConfig):
-        from contactflow.data.lerobot import LeRobotDataset
-
         self.config = config
         self.dataset = LeRobotDataset(config.source)
         ids = self.dataset.episode_ids
@@ -167,8 +169,6 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
         return self._episodes[eid]
 
     def _flow(self, episode):
-        from contactflow.core.io import load_flow
-
         c = self.config
         if c.flow_dir is not None:
             path = Path(c.flow_dir) / f"{episode.episode_id}.cflow.safetensors"
@@ -182,8 +182,6 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
 
     def window(self, index: int) -> dict:
         """The prepared window (numpy arrays + camera), uncached."""
-        from contactflow.core.raster import rasterize
-
         c = self.config
         eid, start = self.windows[index]
         episode = self._episode(eid)
@@ -239,8 +237,6 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
 
     def warm(self, progress: bool = False) -> None:
         """Prepare every window once, in episode order (each episode is read once), into the cache."""
-        from tqdm import tqdm
-
         if not self.config.cache_windows:
             return
         saved, self._latents = self._latents, None
@@ -270,8 +266,6 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
         return root
 
     def _load_latents(self, index: int) -> dict:
-        from safetensors.torch import load_file
-
         path = self._latents / f"{index:07d}.safetensors"
         if not path.is_file():
             raise FileFormatError(path, "missing precomputed latent")
@@ -280,8 +274,6 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
 
 def vae_fingerprint(vae) -> str:
     """A short hash of a VAE's weights: precomputed latents are only valid for the VAE that made them."""
-    import hashlib
-
     h = hashlib.sha256()
     for name, tensor in sorted(vae.state_dict().items()):
         h.update(name.encode())
@@ -311,11 +303,6 @@ def precompute_latents(model, dataset: ContactFlowClipDataset, out_dir: str | Pa
     it is; an interrupted run (``manifest.partial.json``) resumes, keeping the files it finished
     (each written atomically); a folder made for other data or another VAE raises.
     """
-    from safetensors.torch import save_file
-    from tqdm import tqdm
-
-    from contactflow.core.atomic import atomic_path, atomic_write_bytes
-
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     expected = {**dataset._manifest(), "vae": vae_fingerprint(model.vae)}

@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import torch
 
+from contactflow.core.errors import ValidationError
+
 NUM_TRAIN_TIMESTEPS = 1000
 
 
@@ -35,8 +37,6 @@ def sample_sigmas(batch: int, shift: float = 1.0, distribution: str = "uniform",
     elif distribution == "logit_normal":
         s = torch.sigmoid(torch.randn(batch, generator=generator, device=device))
     else:
-        from contactflow.core.errors import ValidationError
-
         raise ValidationError("sigma_distribution", "'uniform' or 'logit_normal'", repr(distribution))
     return shift_sigmas(s.clamp(1e-4, 1.0 - 1e-4), shift)
 

@@ -19,8 +19,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from safetensors.torch import load_file, save_file
+from tqdm import tqdm
 
-from contactflow.core.errors import FileFormatError, ValidationError
+from contactflow.core.errors import FileFormatError, MissingWeightsError, ValidationError
 from contactflow.model.configuration_contactflow import check_clip_size, get_preset
 from contactflow.model.configuration_train import TrainConfig
 from contactflow.model.dataset import ContactFlowClipDataset, check_latents_vae
@@ -97,8 +99,6 @@ def load_model(config: TrainConfig) -> ContactFlowWorldModel:
     if config.weights:
         return ContactFlowWorldModel.from_pretrained(config.weights, preset=preset)
     if preset.hf_repo is not None:
-        from contactflow.core.errors import MissingWeightsError
-
         raise MissingWeightsError(preset.hf_repo, preset.default_weights_dir(), f"https://huggingface.co/{preset.hf_repo}",
                                   hint="pass weights=<local Wan diffusers directory>")
     return ContactFlowWorldModel.from_preset(preset, seed=config.seed)
@@ -139,8 +139,6 @@ def _set_rng_state(state: dict) -> None:
 
 def save_checkpoint(path: Path, accelerator, params: dict, optimizer, lr_scheduler, step: int, config: TrainConfig):
     """Write a resumable checkpoint: trainable params, optimizer, LR schedule, RNG (per process), step."""
-    from safetensors.torch import save_file
-
     path.mkdir(parents=True, exist_ok=True)
     torch.save(_rng_state(), path / f"rng_{accelerator.process_index}.pt")
     accelerator.wait_for_everyone()
@@ -154,8 +152,6 @@ def save_checkpoint(path: Path, accelerator, params: dict, optimizer, lr_schedul
 
 def load_checkpoint(path: Path, accelerator, params: dict, optimizer, lr_scheduler) -> int:
     """Restore a checkpoint written by :func:`save_checkpoint`; returns its step."""
-    from safetensors.torch import load_file
-
     state_path = path / "state.json"
     if not state_path.is_file():
         raise FileFormatError(path, "not a training checkpoint (no state.json)")
@@ -210,7 +206,6 @@ def train(config: TrainConfig, progress: bool = True) -> dict:
     """Run training; returns a summary (steps, final loss, seconds, output paths)."""
     from accelerate import Accelerator
     from accelerate.utils import DistributedDataParallelKwargs, set_seed
-    from tqdm import tqdm
 
     torch.set_num_threads(max(1, int(config.num_threads)))
     preset = get_preset(config.preset)

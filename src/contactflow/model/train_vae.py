@@ -20,8 +20,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from contactflow.core.errors import ValidationError
+from contactflow.data.lerobot import LeRobotDataset
 
 
 def load_clips(source: str, camera: str | None = None, max_episodes: int | None = None,
@@ -31,8 +33,6 @@ def load_clips(source: str, camera: str | None = None, max_episodes: int | None 
     With ``with_regions`` also returns (N, T, H, W) uint8 region codes from the segmentation:
     0 = scene, 1 = manipulated object (labels ``object/``), 2 = agent (robot or hand).
     """
-    from contactflow.data.lerobot import LeRobotDataset
-
     ds = LeRobotDataset(source)
     clips, regions = [], []
     for i in range(len(ds) if max_episodes is None else min(len(ds), max_episodes)):
@@ -77,8 +77,6 @@ def train_autoencoder(vae, clips: np.ndarray, steps: int = 600, batch_size: int 
     the VAE's capacity goes where it is scored. ``deterministic`` decodes the posterior mean
     (a plain autoencoder; the KL term still keeps the latent scale in check).
     """
-    from tqdm import tqdm
-
     rng = np.random.default_rng(seed)
     torch.manual_seed(seed)
     N, T, H, W, _ = clips.shape

@@ -19,8 +19,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from safetensors.torch import load_file, save_file
 
-from contactflow.core.errors import FileFormatError, MissingWeightsError, ValidationError
+from contactflow.core.errors import FileFormatError, MissingWeightsError, ValidationError, require
 from contactflow.model import flow_matching as fm
 from contactflow.model.backbone import vace_forward, wan_forward
 from contactflow.model.building import (
@@ -34,9 +35,12 @@ from contactflow.model.building import (
     count_parameters,
 )
 from contactflow.model.configuration_contactflow import ModelPreset, check_clip_size, get_preset
+from contactflow.model.controlnet import ContactFlowControlNet
 from contactflow.model.decoding import check_decode_mode, render_modes, static_reference
 from contactflow.model.loss import latent_weights, masked_mse, pixel_weights
 from contactflow.model.sampling import control_video, sample_latents
+from contactflow.model.tiny import seeded, tiny_text_encoder
+from contactflow.model.vace import ContactFlowVACEAdapter, vace_context
 
 FORMAT_VERSION = 1
 MANIFEST = "contactflow.json"
@@ -80,8 +84,6 @@ class ContactFlowWorldModel:
         For real-size presets pass ``device="meta"`` to build shapes only (parameter counts, memory
         estimates); there is no text encoder then (it comes from the checkpoint).
         """
-        from contactflow.model.tiny import seeded, tiny_text_encoder
-
         preset = get_preset(preset)
         with torch.device(device):
             transformer = seeded(seed, lambda: build_transformer(preset))
@@ -148,10 +150,6 @@ class ContactFlowWorldModel:
             WanTransformer3DModel,
             WanVACETransformer3DModel,
         )
-
-        from contactflow.model.controlnet import ContactFlowControlNet
-        from contactflow.model.tiny import tiny_text_encoder
-        from contactflow.model.vace import ContactFlowVACEAdapter
 
         source = f"https://huggingface.co/{preset.hf_repo}" if preset.hf_repo else "`contactflow train`"
 
@@ -281,8 +279,6 @@ class ContactFlowWorldModel:
     def add_lora(self, rank: int, alpha: float | None = None,
                  target_modules=("to_q", "to_k", "to_v", "to_out.0")) -> None:
         """Attach a peft LoRA adapter to the backbone(s) attention projections."""
-        from contactflow.core.errors import require
-
         peft = require("peft", "model", "LoRA on the Wan backbone")
         config = peft.LoraConfig(r=rank, lora_alpha=alpha or rank, target_modules=list(target_modules),
                                  init_lora_weights=True)
@@ -292,7 +288,6 @@ class ContactFlowWorldModel:
 
     def save_lora(self, path: Path) -> None:
         from peft.utils import get_peft_model_state_dict
-        from safetensors.torch import save_file
 
         path.mkdir(parents=True, exist_ok=True)
         for name, tr in (("transformer", self.transformer), ("transformer_2", self.transformer_2)):
@@ -305,7 +300,6 @@ class ContactFlowWorldModel:
 
     def load_lora(self, path: Path) -> None:
         from peft.utils import set_peft_model_state_dict
-        from safetensors.torch import load_file
 
         cfg = json.loads((path / "transformer.json").read_text())
         self.add_lora(cfg["r"], cfg["lora_alpha"], cfg["target_modules"])
@@ -426,8 +420,6 @@ class ContactFlowWorldModel:
         x = x.to(dtype)
         control = control.to(dtype)
         if mode == "vace":
-            from contactflow.model.vace import vace_context
-
             context = vace_context(cond["cond"], cond["reactive"], self.preset.vae_spatial).to(dtype)
             extra = branch(control, conditioning_scale=control_scale)
             return vace_forward(transformer, x, t, text, context, extra_context_tokens=extra)

@@ -5,8 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from PIL import Image
 
 from contactflow.core.errors import ValidationError
+from contactflow.core.video import write_video
 
 
 def write_mp4(path: str | Path, frames: np.ndarray, fps: float = 8.0) -> Path:
@@ -15,8 +17,6 @@ def write_mp4(path: str | Path, frames: np.ndarray, fps: float = 8.0) -> Path:
     ``contactflow.core.video.write_video`` does the encoding (odd sizes padded by one pixel,
     atomic write); this only checks the frames and names the report file in errors.
     """
-    from contactflow.core.video import write_video
-
     path = Path(path)
     frames = np.asarray(frames)
     if frames.ndim != 4 or frames.shape[-1] != 3 or frames.dtype != np.uint8:
@@ -26,8 +26,6 @@ def write_mp4(path: str | Path, frames: np.ndarray, fps: float = 8.0) -> Path:
 
 def write_png(path: str | Path, image: np.ndarray) -> Path:
     """Write one (H, W, 3) uint8 image as PNG."""
-    from PIL import Image
-
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     Image.fromarray(np.asarray(image, dtype=np.uint8)).save(path)

@@ -7,6 +7,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 
 from contactflow.core.errors import ValidationError
+from contactflow.data.embodiments import get_embodiment
+from contactflow.sim.objects import IN_DISTRIBUTION, validate_object_patterns
 
 FAILURE_MODES = ("missed_grasp", "dropped", "knocked_over")
 """Scripted failures: a grasp offset that closes beside the object; a weak grasp that loses the
@@ -206,9 +208,6 @@ class SimConfig:
     record_segmentation: bool = True
 
     def __post_init__(self):
-        from contactflow.data.embodiments import get_embodiment
-        from contactflow.sim.objects import IN_DISTRIBUTION, validate_object_patterns
-
         get_embodiment(self.embodiment)
         object.__setattr__(self, "objects", validate_object_patterns(self.objects or IN_DISTRIBUTION))
         object.__setattr__(self, "distractor_objects",

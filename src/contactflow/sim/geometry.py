@@ -12,7 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from contactflow.core.transforms import transform_points
+from contactflow.core.transforms import pose_from_pos_quat, transform_points
+from contactflow.sim.objects import _primitive_mesh
 
 
 def point_triangle_distance(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
@@ -125,9 +126,6 @@ def parts_distance(parts: list[tuple[ConvexPart, np.ndarray]], points_world: np.
 def collision_parts(client: int, body: int, link: int) -> list[ConvexPart]:
     """The convex collision shapes of one link, as pybullet reports them (link COM frame)."""
     import pybullet as p
-
-    from contactflow.core.transforms import pose_from_pos_quat
-    from contactflow.sim.objects import _primitive_mesh
 
     parts = []
     for shape in p.getCollisionShapeData(body, link, physicsClientId=client):

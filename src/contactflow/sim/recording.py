@@ -7,9 +7,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from contactflow.core.transforms import compose
 from contactflow.data.episode import CameraStream, ObjectTrack, RobotTrack
 from contactflow.sim.cameras import Lighting, RenderSpec, render
-from contactflow.sim.scene import Scene, SceneObject
+from contactflow.sim.objects import mesh_file_frame
+from contactflow.sim.scene import FIRST_DISTRACTOR_ID, OBJECT_ID, Scene, SceneObject
 
 
 @dataclass
@@ -104,10 +106,6 @@ class FrameRecorder:
         poses are ``T_world_link @ T_link_file`` and its ``mesh_scale`` the scale the file was
         loaded with: posing the file's vertices by the track lands them on the rendered object.
         """
-        from contactflow.core.transforms import compose
-        from contactflow.sim.objects import mesh_file_frame
-        from contactflow.sim.scene import FIRST_DISTRACTOR_ID, OBJECT_ID
-
         out = {}
         for i, o in enumerate(self._objects()):
             key = o.spec.name if o is self.scene.target else o.label.split("/", 1)[1]

@@ -10,6 +10,7 @@ import numpy as np
 from contactflow.core.errors import ValidationError
 from contactflow.core.transforms import compose, make_pose, pos_quat_from_pose, pose_from_pos_quat
 from contactflow.data.embodiments import EmbodimentSpec
+from contactflow.sim.objects import base_com_from_link
 
 
 @dataclass
@@ -153,8 +154,6 @@ class SimRobot:
     def link_pose(self, link: int) -> np.ndarray:
         """(4, 4) world pose of a link's URDF frame (the base: its link frame, not its inertial frame)."""
         import pybullet as p
-
-        from contactflow.sim.objects import base_com_from_link
 
         if link == -1:
             pos, quat = p.getBasePositionAndOrientation(self.body, physicsClientId=self.client)

@@ -5,9 +5,16 @@ from __future__ import annotations
 
 import numpy as np
 
+from contactflow.core.camera import Camera
 from contactflow.core.errors import MissingDependencyError
 from contactflow.data.episode import Episode
-from contactflow.sim.cameras import draw_exterior_camera, draw_lighting, tiny_renderer_intrinsics, wrist_mount
+from contactflow.sim.cameras import (
+    RenderSpec,
+    draw_exterior_camera,
+    draw_lighting,
+    tiny_renderer_intrinsics,
+    wrist_mount,
+)
 from contactflow.sim.config import SimConfig
 from contactflow.sim.ground_truth import ContactRecorder
 from contactflow.sim.recording import FrameRecorder
@@ -103,9 +110,6 @@ def simulate_episode(config: SimConfig, seed: int, episode_id: str | None = None
     g = scene.robot.spec.gripper
     mounts = {}
     if config.wrist_camera:
-        from contactflow.core.camera import Camera
-        from contactflow.sim.cameras import RenderSpec
-
         K = tiny_renderer_intrinsics(config.width, config.height, config.wrist_fov_deg)
         wrist = RenderSpec(Camera(K, config.width, config.height), config.wrist_fov_deg, 0.02, config.camera.far)
         specs.append(wrist)

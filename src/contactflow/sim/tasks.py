@@ -7,8 +7,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from contactflow.core.transforms import transform_points
+from contactflow.core.transforms import pose_from_pos_quat, transform_points
 from contactflow.sim.config import PhaseDurations, SimConfig
+from contactflow.sim.geometry import collision_parts
 from contactflow.sim.scene import TABLE_TOP_Z, Scene
 
 UPRIGHT_TOLERANCE_DEG = 30.0
@@ -129,9 +130,6 @@ def finger_reach(scene: Scene) -> float:
     """How far the finger geometry reaches beyond the TCP along the approach axis (m), measured
     on the robot's current (home) pose from the fingers' collision hulls."""
     import pybullet as p
-
-    from contactflow.core.transforms import pose_from_pos_quat
-    from contactflow.sim.geometry import collision_parts
 
     r = scene.robot
     T_tcp = r.tcp_pose()

@@ -14,14 +14,20 @@ import io
 import json
 import os
 import re
+import tempfile
+import urllib.error
+import urllib.request
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 import numpy as np
+from PIL import Image
+from scipy import ndimage
 
-from contactflow.core.errors import ContactFlowError, ValidationError
+from contactflow.core.errors import ContactFlowError, ValidationError, require
 from contactflow.core.validate import check_array
+from contactflow.core.video import write_video
 
 
 @dataclass
@@ -106,8 +112,6 @@ def parse_verdict(text: str, frame_indices: np.ndarray | None = None) -> Verdict
 
 
 def _jpeg_data_url(frame: np.ndarray) -> str:
-    from PIL import Image
-
     buf = io.BytesIO()
     Image.fromarray(frame).save(buf, format="JPEG", quality=90)
     return "data:image/jpeg;base64," + base64.b64encode(buf.getvalue()).decode()
@@ -144,9 +148,6 @@ class OpenAICompatibleJudge:
         self.transport = transport or self._urllib_transport
 
     def _urllib_transport(self, url: str, headers: dict, payload: dict) -> dict:
-        import urllib.error
-        import urllib.request
-
         req = urllib.request.Request(url, data=json.dumps(payload).encode(), headers=headers, method="POST")
         try:
             with urllib.request.urlopen(req, timeout=self.timeout_s) as resp:
@@ -203,8 +204,6 @@ class GeminiJudge:
 
     def _get_client(self):
         if self._client is None:
-            from contactflow.core.errors import require
-
             genai = require("google.genai", "vlm", "the Gemini judge")
             key = os.environ.get(self.api_key_env)
             if not key:
@@ -229,10 +228,6 @@ class GeminiJudge:
 
 
 def _encode_mp4(video: np.ndarray, fps: float) -> bytes:
-    import tempfile
-
-    from contactflow.core.video import write_video
-
     with tempfile.TemporaryDirectory() as d:
         path = os.path.join(d, "clip.mp4")
         write_video(path, video, fps)
@@ -266,8 +261,6 @@ class ColorTrackJudge:
 
     def locate(self, video: np.ndarray, object_mask: np.ndarray) -> list[np.ndarray]:
         """Per-frame (H, W) bool masks of the tracked object."""
-        from scipy import ndimage
-
         ref = np.median(video[0][object_mask].reshape(-1, 3).astype(np.float32), axis=0)
         masks = []
         for frame in video:

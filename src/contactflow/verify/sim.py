@@ -18,10 +18,21 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
+from tqdm import tqdm
 
+from contactflow.backends import OracleDetector3D
 from contactflow.core.flow import ContactFlow
-from contactflow.verify.judges import JudgeContext
-from contactflow.verify.loop import ExecutionResult, Observation
+from contactflow.data.embodiments import get_embodiment
+from contactflow.extract.anticipate import anticipate_contact_flow
+from contactflow.sim.runner import planned_trajectory, simulate_episode
+from contactflow.verify.judges import ColorTrackJudge, JudgeContext
+from contactflow.verify.loop import (
+    ExecutionResult,
+    Observation,
+    VerifyConfig,
+    propose_imagine_verify_act,
+    verifier_confusion,
+)
 from contactflow.verify.types import PlannedTrajectory
 
 STRATEGIES = ("none", "missed_grasp", "dropped", "knocked_over")
@@ -41,9 +52,6 @@ class SimScene:
 
 def sim_scene_observation(config, seed: int, samples: int = 4000) -> SimScene:
     """Render the first frame of scene ``seed`` and recover what acting needs from it."""
-    from contactflow.backends import OracleDetector3D
-    from contactflow.sim.runner import simulate_episode
-
     first = simulate_episode(replace(config, num_frames=2, force_failure_mode="none"), seed)
     stream = first.camera_stream()
     name = next(iter(first.objects))
@@ -65,8 +73,6 @@ class SimPlanPolicy:
         self.config, self.seed, self.strategies = config, seed, strategies
 
     def propose(self, observation, num, rng) -> list[PlannedTrajectory]:
-        from contactflow.sim.runner import planned_trajectory
-
         out = []
         for i in range(num):
             mode = self.strategies[i % len(self.strategies)]
@@ -83,8 +89,6 @@ class SimExecutor:
         self.config = config
 
     def execute(self, trajectory: PlannedTrajectory) -> ExecutionResult:
-        from contactflow.sim.runner import simulate_episode
-
         md = trajectory.metadata
         ep = simulate_episode(replace(self.config, force_failure_mode=md["strategy"]), int(md["seed"]))
         return ExecutionResult(bool(ep.success), ep.camera_stream().rgb.read_all(), {"outcome": ep.metadata["outcome"]})
@@ -92,9 +96,6 @@ class SimExecutor:
 
 def sim_anticipator(scene: SimScene):
     """trajectory -> anticipated contact flow, from the scene's first-frame object model."""
-    from contactflow.data.embodiments import get_embodiment
-    from contactflow.extract.anticipate import anticipate_contact_flow
-
     def anticipate(traj: PlannedTrajectory) -> ContactFlow:
         flow = anticipate_contact_flow(traj.ee_poses, traj.gripper, get_embodiment(traj.embodiment), scene.camera,
                                        scene.object_points_world, traj.fps)
@@ -150,11 +151,6 @@ def measure_verifier(model, config, seeds, judge=None, steps: int = 20, clip_fra
     ``model`` is a ContactFlowWorldModel, or ``"simulator"`` for the :class:`SimulatorImaginer`
     upper bound.
     """
-    from tqdm import tqdm
-
-    from contactflow.verify.judges import ColorTrackJudge
-    from contactflow.verify.loop import VerifyConfig, propose_imagine_verify_act, verifier_confusion
-
     judge = judge or ColorTrackJudge()
     imaginer = SimulatorImaginer(config) if model == "simulator" else ModelImaginer(model, clip_frames, steps)
     executor = SimExecutor(config)

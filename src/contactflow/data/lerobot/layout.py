@@ -7,6 +7,8 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
 
 from contactflow.core.errors import FileFormatError
 
@@ -49,8 +51,6 @@ DEFAULT_FEATURES = {
 
 
 def vector_column(values: np.ndarray, dtype):
-    import pyarrow as pa
-
     values = np.ascontiguousarray(values, dtype=dtype)
     if values.ndim == 1:
         return pa.array(values)
@@ -59,8 +59,6 @@ def vector_column(values: np.ndarray, dtype):
 
 def tasks_table(tasks: list[str]):
     """``meta/tasks.parquet`` as LeRobot writes it with pandas: column task_index, index "task"."""
-    import pyarrow as pa
-
     table = pa.table({"task_index": pa.array(range(len(tasks)), pa.int64()), "task": pa.array(tasks, pa.string())})
     pandas_meta = {
         "index_columns": ["task"],
@@ -77,9 +75,6 @@ def tasks_table(tasks: list[str]):
 
 
 def read_parquet(path: Path, filters=None):
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
     if not path.is_file():
         raise FileFormatError(path, "parquet file not found")
     try:
@@ -90,8 +85,6 @@ def read_parquet(path: Path, filters=None):
 
 def column_array(table, name: str, path: Path) -> np.ndarray:
     """A parquet column as a numpy array; list columns become (rows, d) arrays."""
-    import pyarrow as pa
-
     col = table.column(name).combine_chunks()
     if pa.types.is_fixed_size_list(col.type) or pa.types.is_list(col.type) or pa.types.is_large_list(col.type):
         rows = col.to_pylist()

@@ -3,6 +3,7 @@ present (``contactflow.data.lerobot`` has the layout)."""
 
 from __future__ import annotations
 
+import io
 import json
 import math
 from collections.abc import Iterator
@@ -10,6 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from PIL import Image, UnidentifiedImageError
 
 from contactflow.core.camera import Camera
 from contactflow.core.errors import FileFormatError, ValidationError
@@ -55,10 +57,6 @@ class EncodedImageFrames:
         return self._shape
 
     def __getitem__(self, t: int) -> np.ndarray:
-        import io
-
-        from PIL import Image, UnidentifiedImageError
-
         try:
             return np.asarray(Image.open(io.BytesIO(self.encoded[t])).convert("RGB"))
         except (UnidentifiedImageError, OSError, TypeError) as exc:

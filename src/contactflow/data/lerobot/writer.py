@@ -10,6 +10,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+from tqdm import tqdm
 
 from contactflow.core.atomic import (
     OutputError,
@@ -303,9 +306,6 @@ class LeRobotWriter:
             raise
 
     def _write_episode(self, ep: Episode, T: int) -> int:
-        import pyarrow as pa
-        import pyarrow.parquet as pq
-
         index = len(self._episode_rows)
         task = ep.language or ""
         task_index = self._tasks.setdefault(task, len(self._tasks))
@@ -397,9 +397,6 @@ class LeRobotWriter:
 
     # ------------------------------------------------------------------ finish
     def _write_meta(self) -> None:
-        import pyarrow as pa
-        import pyarrow.parquet as pq
-
         tmp = self._tmp
         n = len(self._episode_rows)
         if n:
@@ -470,8 +467,6 @@ def write_dataset(root: str | Path, episodes: Iterable[Episode], fps: float, rob
     """Write all ``episodes`` into a new LeRobot v3.0 dataset at ``root`` (see ``LeRobotWriter``)."""
     with LeRobotWriter(root, fps, robot_type, overwrite, options) as writer:
         if progress:
-            from tqdm import tqdm
-
             episodes = tqdm(episodes, desc="writing episodes", unit="episode")
         for ep in episodes:
             writer.add_episode(ep)

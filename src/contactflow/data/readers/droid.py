@@ -34,14 +34,16 @@ import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
+import av
 import numpy as np
 
 from contactflow.core.camera import Camera
 from contactflow.core.errors import FileFormatError, ValidationError, require
 from contactflow.core.transforms import make_pose, pose_from_euler6
+from contactflow.data.embodiments import EMBODIMENTS
 from contactflow.data.episode import CameraStream, Episode, RobotTrack
 from contactflow.data.frames import VideoFrames
-from contactflow.data.lerobot import NOMINAL_FOV_Y_DEG
+from contactflow.data.lerobot import NOMINAL_FOV_Y_DEG, LeRobotDataset
 from contactflow.data.sidecar import read_json
 
 DROID_FPS = 15.0
@@ -175,8 +177,6 @@ def _gripper_state(values: np.ndarray, field_name: str, source) -> np.ndarray:
 
 
 def _embodiment_urdf(name: str) -> str:
-    from contactflow.data.embodiments import EMBODIMENTS
-
     spec = EMBODIMENTS.get(name)
     return spec.resolve_path() if spec is not None else ""
 
@@ -282,8 +282,6 @@ class _LeftHalfFrames:
 
 def _video_frame_count(path: Path) -> int | None:
     """Frame count from the container header (None when the header does not say)."""
-    import av
-
     try:
         with av.open(str(path)) as container:
             if not container.streams.video:
@@ -555,8 +553,6 @@ class DroidLeRobotDataset:
     """
 
     def __init__(self, root: str | Path, config: DroidConfig | None = None):
-        from contactflow.data.lerobot import LeRobotDataset
-
         self.root = Path(root)
         self.config = config or DroidConfig()
         self.dataset = LeRobotDataset(self.root)

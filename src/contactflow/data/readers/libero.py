@@ -43,6 +43,7 @@ from contactflow.core.camera import Camera
 from contactflow.core.errors import FileFormatError, ValidationError, require
 from contactflow.core.transforms import pose_from_axis_angle, pose_from_pos_quat
 from contactflow.core.validate import check_array
+from contactflow.data.embodiments import EMBODIMENTS
 from contactflow.data.episode import CameraStream, Episode, RobotTrack
 from contactflow.data.frames import ArrayFrames
 from contactflow.data.lerobot import NOMINAL_FOV_Y_DEG
@@ -281,7 +282,6 @@ class LiberoDataset:
         model_xml = grp.attrs.get("model_file")
         model_xml = model_xml.decode() if isinstance(model_xml, bytes) else model_xml
         T_world_base = base_pose_from_mjcf(model_xml) if isinstance(model_xml, str) else None
-        from contactflow.data.embodiments import EMBODIMENTS
 
         spec = EMBODIMENTS.get(EMBODIMENT)
         robot = RobotTrack(EMBODIMENT, spec.resolve_path() if spec is not None else "", PANDA_JOINT_NAMES, joints,

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import imageio.v3 as iio
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -68,7 +69,6 @@ def _images(root: Path, seq_token: str, cam: str, frame_ids: list) -> np.ndarray
             by_id[int(p.stem)] = p
     if any(int(f) not in by_id for f in frame_ids):
         return None
-    import imageio.v3 as iio
 
     return np.stack([np.asarray(iio.imread(by_id[int(f)]))[..., :3] for f in frame_ids]).astype(np.uint8)
 

@@ -8,6 +8,10 @@ from __future__ import annotations
 from pathlib import Path
 
 from contactflow.core.errors import FileFormatError, ValidationError
+from contactflow.data.lerobot import LeRobotDataset
+from contactflow.data.readers.droid import DroidLeRobotDataset, DroidRawDataset, find_episode_folders, is_droid_lerobot
+from contactflow.data.readers.libero import LiberoDataset, is_libero_file
+from contactflow.data.sidecar import read_json
 
 FORMATS = ("auto", "lerobot", "contactflow", "droid_lerobot", "droid_raw", "libero")
 """``contactflow`` is a LeRobot v3.0 dataset with our sidecars (read by the same class)."""
@@ -21,10 +25,6 @@ def detect_format(path: str | Path) -> str:
     ``trajectory.h5`` next to ``metadata_<id>.json`` (itself or below) is raw DROID; an HDF5 file
     with ``/data/demo_<i>`` groups, or a folder of them, is LIBERO.
     """
-    from contactflow.data.readers.droid import find_episode_folders, is_droid_lerobot
-    from contactflow.data.readers.libero import is_libero_file
-    from contactflow.data.sidecar import read_json
-
     path = Path(path)
     if not path.exists():
         raise FileFormatError(path, "not found")
@@ -66,17 +66,9 @@ def open_dataset(path: str | Path, format: str = "auto", **options):
     if fmt in ("lerobot", "contactflow"):
         if options:
             raise ValidationError("options", "none for LeRobot datasets", f"{sorted(options)}")
-        from contactflow.data.lerobot import LeRobotDataset
-
         return LeRobotDataset(path)
     if fmt == "droid_lerobot":
-        from contactflow.data.readers.droid import DroidLeRobotDataset
-
         return DroidLeRobotDataset(path, **options)
     if fmt == "droid_raw":
-        from contactflow.data.readers.droid import DroidRawDataset
-
         return DroidRawDataset(path, **options)
-    from contactflow.data.readers.libero import LiberoDataset
-
     return LiberoDataset(path, **options)

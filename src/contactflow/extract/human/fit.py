@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from scipy.spatial.transform import Rotation
 
 from contactflow.core.camera import Camera
 from contactflow.core.errors import ValidationError
@@ -149,8 +150,6 @@ def fit_mano_to_keypoints(layer: ManoLayer, targets: np.ndarray, visible: np.nda
         rest = layer.numpy(np.concatenate([np.zeros(3), pose0[3:]]), betas0)
         wrist = rest["joints"][0, 0]
         R, t = _rigid_init(rest["keypoints"][0][vis], tgt[vis])
-        from scipy.spatial.transform import Rotation
-
         pose0 = pose0.copy()
         pose0[:3] = Rotation.from_matrix(R).as_rotvec()
         # the layer rotates about the wrist joint: x' = R (x - w) + w + trans, so trans = t + R w - w

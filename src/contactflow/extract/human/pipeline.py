@@ -37,6 +37,7 @@ from scipy.spatial import cKDTree
 
 from contactflow.backends.hands import GeometricHandContact, HandContactEstimator, HandPoseEstimator, OracleHandPose
 from contactflow.backends.protocols import FrameObservation, Segmenter2D
+from contactflow.core.confidence import ConfidenceParams, modulate_confidence
 from contactflow.core.errors import FileFormatError, ValidationError
 from contactflow.core.flow import NO_TRACK, ContactFlow
 from contactflow.core.transforms import invert, transform_points
@@ -458,10 +459,6 @@ def _displacement(obj: _Object, t: int, idx: np.ndarray, pos: np.ndarray, T: int
 
 
 def _modulate(flow: ContactFlow, params) -> ContactFlow:
-    try:
-        from contactflow.core.confidence import ConfidenceParams, modulate_confidence
-    except ImportError:  # the core module is optional while it is being written
-        return flow
     return modulate_confidence(flow, params if params is not None else ConfidenceParams())
 
 

@@ -19,10 +19,13 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 import numpy as np
+import torch
+from scipy.spatial import cKDTree
 
 from contactflow.extract.object_pose.config import GateConfig
-from contactflow.extract.object_pose.model import ObjectModel, posed_points
+from contactflow.extract.object_pose.model import ObjectModel, posed_normals, posed_points
 from contactflow.extract.object_pose.observation import ObjectObservation
+from contactflow.extract.object_pose.splat import point_areas, render_point_splats
 from contactflow.extract.object_pose.visibility import render_model_depth
 
 
@@ -61,8 +64,6 @@ def render_model(model: ObjectModel, T_cam_object: np.ndarray, scale: float, cam
     H, W = camera.height, camera.width
     colors = model.colors if model.colors is not None else np.full((len(model.points), 3), 0.5, np.float32)
     if model.has_mesh:
-        from scipy.spatial import cKDTree
-
         depth = render_model_depth(model, T_cam_object, scale, camera)
         mask = np.isfinite(depth)
         rgb = np.zeros((H, W, 3), np.float32)
@@ -73,11 +74,6 @@ def render_model(model: ObjectModel, T_cam_object: np.ndarray, scale: float, cam
             _, idx = cKDTree(model.points).query(obj)
             rgb[mask] = colors[idx]
         return ModelRender(mask, depth.astype(np.float32), rgb)
-    import torch
-
-    from contactflow.extract.object_pose.model import posed_normals
-    from contactflow.extract.object_pose.splat import point_areas, render_point_splats
-
     front = (posed_normals(model.normals, T_cam_object) * posed_points(model.points, T_cam_object, scale)).sum(1) < 0
     with torch.no_grad():
         img = render_point_splats(torch.as_tensor(posed_points(model.points[front], T_cam_object, scale)),

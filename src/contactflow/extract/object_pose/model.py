@@ -14,6 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from contactflow.core.errors import ValidationError
 from contactflow.core.validate import check_array
@@ -171,8 +172,6 @@ def estimate_normals(points: np.ndarray, k: int = 12, viewpoint: np.ndarray | No
 
     Oriented towards ``viewpoint`` (3,) when given, else away from the centroid.
     """
-    from scipy.spatial import cKDTree
-
     p = np.asarray(points, np.float64)
     k = int(min(max(3, k), len(p)))
     _, idx = cKDTree(p).query(p, k=k)

@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.ndimage import binary_erosion
 
 from contactflow.core.camera import Camera
 from contactflow.core.errors import ValidationError
@@ -57,8 +58,6 @@ class ObjectObservation:
         mask = check_array("observation.mask", mask, (H, W)).astype(bool)
         use = mask
         if erode > 0:
-            from scipy.ndimage import binary_erosion
-
             use = binary_erosion(mask, iterations=int(erode))
         valid = use & np.isfinite(depth) & (depth > 0)
         if valid.sum() < min_points:

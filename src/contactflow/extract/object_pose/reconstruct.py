@@ -19,11 +19,15 @@ from pathlib import Path
 from typing import Protocol, runtime_checkable
 
 import numpy as np
+import torch
+from scipy.spatial.transform import Rotation
 
+from contactflow.backends.learned import default_weights_dir
 from contactflow.core.errors import MissingWeightsError, ValidationError, require
 from contactflow.core.transforms import make_pose
 from contactflow.extract.object_pose.model import ObjectModel
 from contactflow.extract.object_pose.observation import ObjectObservation
+from contactflow.geometry.meshes import load_object_mesh
 
 SAM3D_SOURCE = ("https://github.com/facebookresearch/sam-3d-objects (checkpoints from Hugging Face "
                 "facebook/sam-3d-objects, gated: checkpoints/hf/pipeline.yaml and its weights)")
@@ -77,8 +81,6 @@ class OracleMeshReconstructor:
     @classmethod
     def from_object_track(cls, track, T_cam_object_init: np.ndarray | None = None, **kwargs) -> OracleMeshReconstructor:
         """From a ``data.episode.ObjectTrack`` (its ``mesh_path`` and ``mesh_scale``)."""
-        from contactflow.geometry.meshes import load_object_mesh
-
         if not track.mesh_path:
             raise ValidationError(f"objects[{track.name}].mesh_path", "a mesh file", "None")
         v, f = load_object_mesh(str(track.mesh_path), float(track.mesh_scale))
@@ -121,8 +123,6 @@ class SAM3DObjectsReconstructor:
 
     def __init__(self, repo: str | Path | None = None, config_file: str | Path | None = None, seed: int = 42,
                  min_opacity: float = 0.5):
-        from contactflow.backends.learned import default_weights_dir
-
         self.repo = Path(repo) if repo else default_weights_dir("sam3d_objects") / "repo"
         self.config_file = Path(config_file) if config_file else self.repo / "checkpoints" / "hf" / "pipeline.yaml"
         if not self.config_file.is_file():
@@ -135,8 +135,6 @@ class SAM3DObjectsReconstructor:
         self.seed, self.min_opacity = seed, min_opacity
 
     def reconstruct(self, observation: ObjectObservation) -> Reconstruction:
-        import torch
-
         cam = observation.camera
         pointmap = cam.depth_to_pointmap(observation.depth) * np.array([-1.0, -1.0, 1.0], np.float32)
         out = self.pipeline(observation.rgb, observation.mask, seed=self.seed,
@@ -146,7 +144,6 @@ class SAM3DObjectsReconstructor:
         keep = gs.get_opacity.detach().cpu().numpy().reshape(-1) >= self.min_opacity
         sh0 = gs._features_dc.detach().cpu().double().numpy().reshape(len(xyz), -1)[:, :3]
         colors = np.clip(0.5 + 0.28209479177387814 * sh0, 0, 1)  # SH degree-0 -> RGB
-        from scipy.spatial.transform import Rotation
 
         q = out["rotation"].detach().cpu().double().numpy().reshape(4)  # w, x, y, z
         R_row = Rotation.from_quat([q[1], q[2], q[3], q[0]]).as_matrix()

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import torch
+from scipy.spatial import cKDTree
 
 from contactflow.core.camera import Camera
 from contactflow.core.transforms import make_pose
@@ -100,8 +101,6 @@ def _points_for_splatting(model: ObjectModel, num_points: int, seed: int) -> Obj
     nearest original point; a point model is subsampled."""
     if not model.has_mesh or len(model.points) >= num_points:
         return model.subsampled(num_points, seed)
-    from scipy.spatial import cKDTree
-
     dense = ObjectModel.from_mesh(model.vertices, model.faces, num_points, seed, source=model.source)
     if model.colors is None:
         return dense

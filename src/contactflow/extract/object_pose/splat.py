@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from scipy.spatial import cKDTree
 
 from contactflow.core.camera import Camera
 
@@ -121,8 +122,6 @@ def point_areas(model, k: int = 8) -> np.ndarray:
     measured). Mesh models: shares normalised to the total mesh area. Point models: to
     ``N * (median spacing)^2``.
     """
-    from scipy.spatial import cKDTree
-
     p = np.asarray(model.points, np.float64)
     k = int(min(k, len(p) - 1))
     d, _ = cKDTree(p).query(p, k=[2, k + 1])

@@ -19,14 +19,13 @@ import numpy as np
 from contactflow.core.camera import Camera
 from contactflow.core.errors import ValidationError
 from contactflow.extract.object_pose.model import ObjectModel, posed_normals, posed_points
+from contactflow.geometry.zbuffer import render_depth_ids
 
 VISIBILITY_MODES = ("zbuffer", "normals", "none")
 
 
 def render_model_depth(model: ObjectModel, T_cam_object: np.ndarray, scale: float, camera: Camera) -> np.ndarray:
     """(H, W) float32 z-buffer depth of the model mesh at the pose (inf where empty), meters."""
-    from contactflow.geometry.zbuffer import render_depth_ids
-
     if not model.has_mesh:
         raise ValidationError("model", "a mesh model for z-buffer rendering", "a point-cloud model")
     v = posed_points(model.vertices, T_cam_object, scale)

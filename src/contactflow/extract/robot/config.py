@@ -4,6 +4,14 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 
+from contactflow.backends import (
+    CroppedCloudSegmenter2D,
+    GeometricInteractionFilter,
+    OracleDetector3D,
+    OracleSegmenter2D,
+    SupportPlaneDetector3D,
+    noun_extractor,
+)
 from contactflow.core.confidence import ConfidenceParams
 from contactflow.core.errors import ContactFlowError, ValidationError
 from contactflow.extract.hough import HoughParams
@@ -134,15 +142,6 @@ class RobotBackends:
         """``"oracle"``: the episode's own boxes/masks (and robot mask); ``"geometric"``: support
         plane + clustering, cropped-cloud mask, rendered robot only; both with the geometric
         interaction filter."""
-        from contactflow.backends import (
-            CroppedCloudSegmenter2D,
-            GeometricInteractionFilter,
-            OracleDetector3D,
-            OracleSegmenter2D,
-            SupportPlaneDetector3D,
-            noun_extractor,
-        )
-
         if name == "oracle":
             seg = OracleSegmenter2D(episode, camera)
             return cls(OracleDetector3D(episode, camera), seg, seg, GeometricInteractionFilter(), noun_extractor(nouns))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -45,8 +46,6 @@ class EpisodeKinematics:
 def resolve_description(robot: RobotTrack, spec: EmbodimentSpec, dataset_root: str | None = None) -> str:
     """The description file to load: the track's ``urdf_path`` (absolute or under the dataset
     root) when it exists, else the embodiment's own file."""
-    import os
-
     if robot.urdf_path:
         for cand in (robot.urdf_path, os.path.join(dataset_root or "", robot.urdf_path)):
             if cand and os.path.isfile(cand):

@@ -16,6 +16,7 @@ import numpy as np
 
 from contactflow.core.atomic import atomic_write_bytes, atomic_write_json
 from contactflow.core.errors import FileFormatError
+from contactflow.core.io import save_flow
 
 
 def safe_name(episode_id: str) -> str:
@@ -49,8 +50,6 @@ def load_agent_masks(path: str | Path) -> np.ndarray:
 def write_outputs(out_dir: str | Path, episode_id: str, flow, agent_masks: np.ndarray | None,
                   qc: dict) -> dict[str, str]:
     """Write the episode's files (each atomically; the QC record last) and return their paths."""
-    from contactflow.core.io import save_flow
-
     paths = output_paths(out_dir, episode_id)
     written = {}
     if flow is not None:

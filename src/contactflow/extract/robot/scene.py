@@ -9,6 +9,7 @@ import numpy as np
 from contactflow.backends.protocols import Box3D, FrameObservation
 from contactflow.core.camera import Camera
 from contactflow.core.errors import ValidationError
+from contactflow.core.transforms import transform_points
 from contactflow.data.episode import CameraStream
 from contactflow.extract.robot.config import EpisodeSkipped
 
@@ -136,8 +137,6 @@ def object_model_from_observation(obs: FrameObservation, mask: np.ndarray, box: 
 def moved_object_model(model: ObservedObject, T_new_old: np.ndarray, camera: Camera, frame: int) -> ObservedObject:
     """The object model after a rigid motion: points moved, re-projected into the camera with a
     z-buffer (so the mask and depth stay consistent with what is in front), box moved."""
-    from contactflow.core.transforms import transform_points
-
     pts = transform_points(T_new_old, model.points_world)
     uv, z = camera.project(camera.world_to_cam(pts))
     row, col, inside = camera.pixel_of(uv)

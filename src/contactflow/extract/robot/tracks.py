@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
+from contactflow.core.transforms import transform_points
 from contactflow.extract.hough import HoughParams, hough_smooth
 
 
@@ -93,8 +94,6 @@ def displacements(frames: list[FramePoints], ids: list[np.ndarray], match_radius
                   hough: HoughParams) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Per frame, (n_t, 3) displacements to the next frame (Hough-smoothed) and (n_t,) bool
     "exact correspondence" flags."""
-    from contactflow.core.transforms import transform_points
-
     T = len(frames)
     raw, exact = [], []
     for t, fp in enumerate(frames):
