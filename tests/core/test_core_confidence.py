@@ -151,3 +151,14 @@ def test_modulation_matches_a_brute_force_evaluation_of_the_formulas():
     params = ConfidenceParams(max_neighbors=1000)  # every neighbour within the radius, as in the reference
     np.testing.assert_allclose(modulate_confidence(flow, params).weights, reference_weights(flow, params),
                                rtol=1e-5, atol=1e-6)
+
+
+def test_a_point_exactly_at_the_radius_is_a_neighbour():
+    # 0.25 m apart, radius 0.25 (both exact in binary): the documented ||p_j - p_i|| <= radius
+    frame = np.array([[0.0, 0.0, 1.0, 0, 0, 0, 0.5], [0.25, 0.0, 1.0, 0, 0, 0, 0.5],
+                      [0.0, 0.5, 1.0, 0, 0, 0, 0.5]])
+    flow = ContactFlow.from_frames([frame], 8.0)
+    n = confidence_factors(flow, ConfidenceParams(radius=0.25))["neighbors"]
+    np.testing.assert_array_equal(n, [1, 1, 0])
+    n_below = confidence_factors(flow, ConfidenceParams(radius=0.2499))["neighbors"]
+    np.testing.assert_array_equal(n_below, [0, 0, 0])

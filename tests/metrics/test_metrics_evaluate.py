@@ -212,3 +212,25 @@ def test_mask_videos_are_read_with_a_threshold_and_recorded_settings(tmp_path):
     assert m[:, 6:10, 8:18].all() and not m[:, 20:, 30:].any()  # lossy edges aside, the box survives
     r = evaluate_clips(pred, gt, masks, ["psnr"])
     assert r.to_dict()["config"]["ssim"]["sigma"] == 1.5 and r.to_dict()["config"]["fvd_frames"] == 16
+
+
+def test_rgba_mask_pngs_ignore_alpha(tmp_path):
+    from PIL import Image
+
+    from contactflow.metrics.evaluate import read_mask
+
+    rgba = np.zeros((12, 16, 4), np.uint8)
+    rgba[..., 3] = 255  # opaque everywhere: alpha alone must not mark the frame as agent
+    rgba[2:5, 3:9, 0] = 255  # the agent, drawn in red
+    (tmp_path / "m").mkdir()
+    Image.fromarray(rgba, "RGBA").save(tmp_path / "m" / "0000.png")
+    la = np.zeros((12, 16, 2), np.uint8)
+    la[..., 1] = 255
+    la[6:8, :, 0] = 200
+    Image.fromarray(la, "LA").save(tmp_path / "m" / "0001.png")
+    mask = read_mask(tmp_path / "m")
+    expected0 = np.zeros((12, 16), bool)
+    expected0[2:5, 3:9] = True
+    expected1 = np.zeros((12, 16), bool)
+    expected1[6:8] = True
+    np.testing.assert_array_equal(mask, [expected0, expected1])

@@ -36,8 +36,8 @@ def _skimage_ssim(a, b):
                                                ((64, 48, 3), True, 3)])
 def test_unmasked_psnr_and_ssim_agree_with_scikit_image(shape, smooth, seed):
     pred, gt = _pair(shape, smooth=smooth, seed=seed)
-    assert psnr(pred, gt) == pytest.approx(peak_signal_noise_ratio(gt, pred, data_range=255), abs=1e-4)
-    assert ssim(pred, gt) == pytest.approx(_skimage_ssim(pred, gt), abs=1e-4)
+    assert psnr(pred, gt) == pytest.approx(peak_signal_noise_ratio(gt, pred, data_range=255), abs=1e-6)
+    assert ssim(pred, gt) == pytest.approx(_skimage_ssim(pred, gt), abs=1e-6)
 
 
 def test_an_all_true_mask_is_the_same_as_no_mask():
@@ -114,3 +114,63 @@ def test_shape_mismatches_are_validation_errors_naming_the_source():
 def test_ssim_config_rejects_nonsense():
     with pytest.raises(ContactFlowError):
         SSIMConfig(sigma=0)
+
+
+def test_batched_frames_at_the_protocol_size_equal_scikit_image_to_1e6():
+    # 832x480, the paper's evaluation size: the torch path (strips of rows, batched frames)
+    pred, gt = _pair((480, 832, 3), smooth=True, seed=7, noise=20)
+    pred2, gt2 = _pair((480, 832, 3), seed=8)
+    P, G = np.stack([pred, pred2]), np.stack([gt, gt2])
+    np.testing.assert_allclose(ssim_frames(P, G), [_skimage_ssim(pred, gt), _skimage_ssim(pred2, gt2)],
+                               rtol=0, atol=1e-6)
+    np.testing.assert_allclose(psnr_frames(P, G), [peak_signal_noise_ratio(gt, pred, data_range=255),
+                                                   peak_signal_noise_ratio(gt2, pred2, data_range=255)],
+                               rtol=0, atol=1e-6)
+
+
+def test_ssim_map_is_scikit_images_full_map_including_the_reflected_border():
+    pred, gt = _pair((30, 41, 3), smooth=True, seed=9)
+    _, full = structural_similarity(gt, pred, channel_axis=-1, data_range=255, gaussian_weights=True, sigma=1.5,
+                                    use_sample_covariance=False, full=True)
+    from contactflow.metrics.masked import ssim_map
+
+    np.testing.assert_allclose(ssim_map(pred, gt), full, rtol=0, atol=1e-9)
+
+
+def test_float_frames_need_an_explicit_data_range():
+    pred, gt = _pair(seed=10)
+    pf, gf = pred / 255.0, gt / 255.0
+    with pytest.raises(ContactFlowError, match="data_range"):
+        psnr(pf, gf)
+    with pytest.raises(ContactFlowError, match="data_range"):
+        ssim(pf, gf)
+    assert psnr(pf, gf, data_range=1.0) == pytest.approx(psnr(pred, gt), abs=1e-9)
+    assert ssim(pf, gf, config=SSIMConfig(data_range=1.0)) == pytest.approx(
+        structural_similarity(gf, pf, channel_axis=-1, data_range=1.0, gaussian_weights=True, sigma=1.5,
+                              use_sample_covariance=False), abs=1e-6)
+
+
+def test_nan_under_the_agent_does_not_poison_the_score_but_nan_in_the_valid_region_is_an_error():
+    pred, gt = _pair(seed=11, smooth=True)
+    agent = np.zeros(gt.shape[:2], bool)
+    agent[8:20, 10:30] = True
+    valid = ~agent
+    pf, gf = pred.astype(np.float64), gt.astype(np.float64)
+    poisoned = pf.copy()
+    poisoned[agent] = np.nan
+    assert psnr(poisoned, gf, valid, data_range=255.0) == pytest.approx(psnr(pred, gt, valid), abs=1e-9)
+    cfg = SSIMConfig(data_range=255.0)
+    assert ssim(poisoned, gf, valid, cfg) == pytest.approx(ssim(pred, gt, valid), abs=1e-12)
+    poisoned[0, 0, 0] = np.nan  # a valid pixel
+    with pytest.raises(ContactFlowError, match="NaN"):
+        psnr(poisoned, gf, valid, data_range=255.0)
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not __import__("torch").cuda.is_available(), reason="needs a CUDA device")
+def test_cuda_values_equal_the_cpu_values():
+    pred, gt = _pair((3, 64, 80, 3), seed=12)
+    valid = np.ones(gt.shape[:3], bool)
+    valid[:, 10:30, 20:50] = False
+    np.testing.assert_allclose(ssim_frames(pred, gt, valid, device="cuda"), ssim_frames(pred, gt, valid), atol=1e-12)
+    np.testing.assert_allclose(psnr_frames(pred, gt, valid, device="cuda"), psnr_frames(pred, gt, valid), atol=1e-12)

@@ -180,3 +180,23 @@ def test_torchscript_detector_is_called_with_the_protocol_kwargs(tmp_path):
     (tmp_path / "inception-2015-12-05.pt").write_bytes(b"not torchscript")
     with pytest.raises(FileFormatError, match="TorchScript"):
         load_inception(root=tmp_path)
+
+
+def test_lpips_values_do_not_depend_on_the_batch_size():
+    net = tiny_lpips(3)
+    pred, gt = clips(n=2, T=5, seed=4)
+    valid = np.ones(gt.shape[:3], bool)
+    valid[:, 4:12, 6:20] = False
+    one = lpips_frames(pred, gt, valid, net, batch_size=1)
+    all_ = lpips_frames(pred, gt, valid, net, batch_size=5)
+    np.testing.assert_allclose(all_, one, rtol=1e-5, atol=1e-7)
+
+
+def test_fid_reports_the_clip_lengths_it_was_given():
+    enc = RandomImageEncoder(dim=4)
+    same = fid([np.zeros((6, 16, 16, 3), np.uint8)] * 2, [np.zeros((6, 16, 16, 3), np.uint8)] * 2, enc)
+    assert same.clip_length == 6
+    rng = np.random.default_rng(0)
+    mixed = fid([rng.integers(0, 256, (n, 16, 16, 3), dtype=np.uint8) for n in (4, 9)],
+                [rng.integers(0, 256, (n, 16, 16, 3), dtype=np.uint8) for n in (4, 9)], enc)
+    assert mixed.clip_length == "4-9" and "4-9 frames each" in mixed.describe()

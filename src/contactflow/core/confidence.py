@@ -100,7 +100,8 @@ def _neighbours(flow: ContactFlow, params: ConfidenceParams) -> np.ndarray:
         hi = int(flow.offsets[min(flow.num_frames, t + int(params.window) + 1)])
         tree = cKDTree(positions[lo:hi])
         kk = min(k + 1, hi - lo)
-        dist, idx = tree.query(positions[a:b], k=kk, distance_upper_bound=params.radius)
+        # cKDTree's bound is strict (d < bound); the documented neighbourhood is d <= radius
+        dist, idx = tree.query(positions[a:b], k=kk, distance_upper_bound=np.nextafter(params.radius, np.inf))
         dist, idx = dist.reshape(b - a, kk), idx.reshape(b - a, kk)
         glob = np.where(idx < hi - lo, idx + lo, -1)
         # drop the point itself (by index, so duplicates at distance 0 stay neighbours)

@@ -295,9 +295,9 @@ def evaluate_clips(
         p, g, valid = arrays[n]
         per_frame: dict[str, np.ndarray] = {}
         if "psnr" in metrics:
-            per_frame["psnr"] = psnr_frames(p, g, valid, source=n)
+            per_frame["psnr"] = psnr_frames(p, g, valid, source=n, device=config.device)
         if "ssim" in metrics:
-            per_frame["ssim"] = ssim_frames(p, g, valid, config.ssim, source=n)
+            per_frame["ssim"] = ssim_frames(p, g, valid, config.ssim, source=n, device=config.device)
         if "lpips" in metrics:
             per_frame["lpips"] = lpips_frames(p, g, valid, extractors.lpips, config.batch_size, config.device, n)
         if "dreamsim" in metrics:
@@ -405,8 +405,26 @@ def read_clip(path: str | Path) -> np.ndarray:
     return frames.astype(np.uint8, copy=False)
 
 
+def _agent_from_png(img: np.ndarray, path: Path) -> np.ndarray:
+    """(H, W) bool agent mask of one decoded mask PNG: any nonzero colour channel = agent.
+
+    The alpha channel of LA/RGBA PNGs is ignored: an opaque mask (alpha 255 everywhere) would
+    otherwise mark the whole frame as agent, and a transparent one says nothing about the agent.
+    """
+    if img.ndim == 2:
+        return img != 0
+    if img.ndim == 3 and img.shape[-1] in (2, 4):  # LA, RGBA: drop alpha
+        return img[..., :-1].any(axis=-1)
+    if img.ndim == 3 and img.shape[-1] in (1, 3):
+        return img.any(axis=-1)
+    raise FileFormatError(path, f"expected a grey, LA, RGB or RGBA mask image, decoded shape {img.shape}")
+
+
 def read_mask(path: str | Path) -> np.ndarray:
-    """(T, H, W) bool agent mask from a mask video (any channel > 127) or a PNG folder (nonzero = agent)."""
+    """(T, H, W) bool agent mask from a mask video (any channel > 127) or a PNG folder (nonzero = agent).
+
+    PNG frames may be grey, LA, RGB or RGBA; alpha is ignored (see :func:`_agent_from_png`).
+    """
     path = Path(path)
     if path.is_dir():
         files = _frame_files(path)
@@ -415,7 +433,7 @@ def read_mask(path: str | Path) -> np.ndarray:
         frames = []
         for f in files:
             img = _read_image(f)
-            frames.append(img.reshape(img.shape[0], img.shape[1], -1).any(axis=-1) if img.ndim == 3 else img != 0)
+            frames.append(_agent_from_png(img, f))
         return _stack_frames(path, frames, files).astype(bool)
     frames = _read_video(path)
     return (frames > MASK_VIDEO_THRESHOLD).any(axis=-1)

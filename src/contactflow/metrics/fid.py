@@ -63,4 +63,10 @@ def fid(
     fa = frame_features(pred_clips, extractor, batch_size, device)
     fb = frame_features(gt_clips, extractor, batch_size, device)
     result = frechet_from_features(fa, fb, bootstrap=bootstrap, seed=seed)
-    return DistributionScore("fid", result, "frames", len(pred_clips), int(np.asarray(gt_clips[0]).shape[0]))
+    return DistributionScore("fid", result, "frames", len(pred_clips), clip_length_of(list(pred_clips) + list(gt_clips)))
+
+
+def clip_length_of(clips: Sequence[np.ndarray]) -> int | str:
+    """The frames per clip: one int when every clip has the same length, else ``"min-max"``."""
+    lengths = sorted({int(np.asarray(c).shape[0]) for c in clips})
+    return lengths[0] if len(lengths) == 1 else f"{lengths[0]}-{lengths[-1]}"

@@ -141,14 +141,15 @@ class DistributionScore:
         frechet: the distance and its sample sizes.
         items: what one feature vector stands for: ``"frames"`` (FID) or ``"clips"`` (FVD windows).
         n_clips: number of clips (pairs) the items were drawn from.
-        clip_length: frames per FVD window, or frames per clip for FID.
+        clip_length: frames per FVD window, or frames per clip for FID (``"min-max"`` when the
+            clips' lengths differ).
     """
 
     metric: str
     frechet: FrechetResult
     items: str
     n_clips: int
-    clip_length: int
+    clip_length: int | str
 
     @property
     def value(self) -> float:

@@ -120,13 +120,15 @@ class LPIPS(nn.Module):
         self.eval()
 
     def forward(self, x0: torch.Tensor, x1: torch.Tensor) -> torch.Tensor:
-        """Spatial LPIPS map (B, 1, H, W) of two (B, 3, H, W) batches in [-1, 1]."""
-        f0 = self.trunk((x0 - self.shift) / self.scale)
-        f1 = self.trunk((x1 - self.shift) / self.scale)
-        if len(f0) != len(self.channels):
-            raise ValidationError("LPIPS trunk output", f"{len(self.channels)} feature maps", f"{len(f0)}")
+        """Spatial LPIPS map (B, 1, H, W) of two (B, 3, H, W) batches in [-1, 1].
+
+        Both batches go through the trunk as one (2B, 3, H, W) batch (one pass of the weights).
+        """
+        feats = self.trunk((torch.cat([x0, x1]) - self.shift) / self.scale)
+        if len(feats) != len(self.channels):
+            raise ValidationError("LPIPS trunk output", f"{len(self.channels)} feature maps", f"{len(feats)}")
         total = None
-        for i, (a, b) in enumerate(zip(f0, f1)):
+        for i, (a, b) in enumerate(f.chunk(2) for f in feats):
             a = a / (torch.sqrt((a * a).sum(dim=1, keepdim=True)) + 1e-10)
             b = b / (torch.sqrt((b * b).sum(dim=1, keepdim=True)) + 1e-10)
             d = getattr(self.heads, f"lin{i}")((a - b) ** 2)
@@ -242,18 +244,23 @@ def lpips_frames(
     T, H, Wd = p.shape[:3]
     if isinstance(net, nn.Module):
         net.eval()
-    values = []
+    values = np.empty(T, dtype=np.float64)
     with torch.no_grad():
         for start in range(0, T, batch_size):
             sl = slice(start, start + batch_size)
+            n = len(p[sl])
             try:
-                m = net(_to_unit(p[sl], device), _to_unit(g[sl], device))[:, 0].double().cpu().numpy()
+                m = net(_to_unit(p[sl], device), _to_unit(g[sl], device))
             except RuntimeError as exc:  # e.g. frames smaller than the trunk's receptive field
                 raise ValidationError("frame", "frames the LPIPS network can process", f"{Wd}x{H}: {exc}",
                                       source) from exc
-            if m.shape != (len(p[sl]), H, Wd):
-                raise ValidationError("LPIPS map", f"shape (B, 1, {H}, {Wd})", f"shape {m.shape}", source)
-            for k in range(len(m)):
-                region = valid[start + k] if valid is not None else np.ones((H, Wd), bool)
-                values.append(float(m[k][region].mean()))
-    return np.array(values)
+            if tuple(m.shape) != (n, 1, H, Wd):
+                raise ValidationError("LPIPS map", f"shape ({n}, 1, {H}, {Wd})", f"shape {tuple(m.shape)}", source)
+            m = m[:, 0].double()
+            if valid is None:
+                values[sl] = m.mean(dim=(1, 2)).cpu().numpy()
+            else:  # mean over the valid pixels of each frame, on the device (where, not multiply)
+                v = torch.from_numpy(np.ascontiguousarray(valid[sl])).to(m.device)
+                total = torch.where(v, m, torch.zeros((), dtype=m.dtype, device=m.device)).sum(dim=(1, 2))
+                values[sl] = (total / v.sum(dim=(1, 2))).cpu().numpy()
+    return values
