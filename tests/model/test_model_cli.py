@@ -38,3 +38,43 @@ def test_precomputed_latents_are_written_once_and_used_for_training(synthetic_da
                "--max-steps", "1", "--set", "data.num_frames=9", "--set", "data.height=64", "--set", "data.width=64",
                "--set", f"data.latents_dir={latents}"])
     assert rc == 2 and "other data settings" in capsys.readouterr().err
+
+
+def test_imagine_from_an_episode_by_demo_name_then_evaluate_with_one_more_command(synthetic_dataset, tmp_path,
+                                                                                  capsys):
+    # the committed demo model, by name; its 64x64 input is cut from the episode's 64x48 frames
+    out = tmp_path / "imag"
+    rc = main(["imagine", "--model", "demo_contactflow", "--first-frame", str(synthetic_dataset), "--episode", "0",
+               "--frames", "9", "--steps", "1", "--out", str(out), "--json"])
+    assert rc == 0
+    captured = capsys.readouterr()
+    summary = json.loads(captured.out.strip().splitlines()[-1])
+    assert "outside the training distribution" in captured.err and summary["out_of_distribution"]
+    clip = "episode_syn_0_start0"
+    assert (out / "pred" / f"{clip}.mp4").is_file() and (out / "gt" / f"{clip}.mp4").is_file()
+    assert (out / "masks" / f"{clip}.agentmask.npz").is_file()
+    rc = main(["evaluate", "--pred", str(out / "pred"), "--gt", str(out / "gt"), "--masks", str(out / "masks"),
+               "--metrics", "psnr,ssim", "--out", str(tmp_path / "report.json"), "--json"])
+    assert rc == 0
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["masked"] and 5 < report["mean"]["psnr"] < 100 and report["clips"][clip]["num_frames"] == 9
+
+
+def test_evaluate_resizes_the_ground_truth_to_the_prediction_only_when_asked(synthetic_dataset, tmp_path, capsys):
+    import numpy as np
+
+    from contactflow.core.video import write_video
+
+    rng = np.random.default_rng(0)
+    for sub in ("pred", "gt"):
+        (tmp_path / sub).mkdir()
+    gt = rng.integers(0, 256, (5, 48, 64, 3), dtype=np.uint8)
+    write_video(tmp_path / "gt" / "c.mp4", gt, 8.0)
+    write_video(tmp_path / "pred" / "c.mp4", gt[:, :32, :32], 8.0)
+    args = ["evaluate", "--pred", str(tmp_path / "pred"), "--gt", str(tmp_path / "gt"), "--metrics", "psnr",
+            "--out", str(tmp_path / "r.json")]
+    assert main(args) == 2 and "--resize" in capsys.readouterr().err
+    assert main(args + ["--resize"]) == 0
+    err = capsys.readouterr().err
+    assert "ground truth 64x48 -> 32x32" in err
+    assert "64x48 -> 32x32" in json.loads((tmp_path / "r.json").read_text())["config"]["resized"]["c"]

@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 from contactflow.cli.verbs import VERBS
 from contactflow.core.errors import ValidationError
-from contactflow.demo.run import MODELS_DIR
 from contactflow.evaluation.paper_table import run_benchmark
 from contactflow.metrics.evaluate import parse_metrics
+from contactflow.model.model_names import resolve_model
 
 
 def register(subparsers) -> None:
@@ -23,8 +22,13 @@ def register(subparsers) -> None:
     p.add_argument("--metrics", default=None, help="comma list (default: psnr, ssim + those with weights)")
     p.add_argument("--steps", type=int, default=20)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--start", type=int, default=0, help="first frame of the scored window")
-    p.add_argument("--frames", type=int, default=17, help="window length, 4k+1")
+    p.add_argument("--start", type=int, default=None,
+                   help="first frame of the scored window in each episode (default: 0, or any start with --clips)")
+    p.add_argument("--frames", type=int, default=17, help="window length in model frames, 4k+1 (paper: 49)")
+    p.add_argument("--frame-stride", type=int, default=1,
+                   help="every n-th source frame is one model frame (paper: ~8 FPS, e.g. 2 for 15 FPS DROID)")
+    p.add_argument("--clips", type=int, default=None,
+                   help="score this many windows, drawn with --seed (paper: 25); the selection is in results.json")
     p.add_argument("--weights", default=None, help="weights cache (default $CONTACTFLOW_WEIGHTS)")
     p.add_argument("--json", action="store_true")
     p.add_argument("--no-progress", action="store_true")
@@ -37,10 +41,15 @@ def run(args) -> int:
         if "=" not in spec:
             raise ValidationError("--model", "NAME=CHECKPOINT", repr(spec))
         name, path = spec.split("=", 1)
-        models[name] = path if Path(path).is_dir() else str(MODELS_DIR / path)
+        resolved = resolve_model(path)
+        if resolved.path is None:
+            raise ValidationError("--model", "a trained checkpoint (not a random-weights preset)", repr(path))
+        models[name] = str(resolved.path)
+    start = args.start if args.start is not None else (None if args.clips else 0)
     result = run_benchmark(models, args.dataset, args.out, steps=args.steps, seed=args.seed,
-                           metrics=parse_metrics(args.metrics), start=args.start, num_frames=args.frames,
-                           flow_dir=args.flows, weights_root=args.weights, progress=not args.no_progress)
+                           metrics=parse_metrics(args.metrics), start=start, num_frames=args.frames,
+                           frame_stride=args.frame_stride, clips=args.clips, flow_dir=args.flows,
+                           weights_root=args.weights, progress=not args.no_progress)
     if args.json:
         print(json.dumps(result["table"], indent=2))
     else:

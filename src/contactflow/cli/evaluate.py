@@ -40,7 +40,11 @@ def register(subparsers) -> None:
     p.add_argument("--pred", required=True, type=Path, help="folder of predicted clips (mp4 files or frame folders)")
     p.add_argument("--gt", required=True, type=Path, help="folder of ground-truth clips, same names as --pred")
     p.add_argument("--masks", type=Path, default=None,
-                   help="folder of agent masks, same names (mask videos or folders of PNGs; nonzero = agent)")
+                   help="folder of agent masks, same names (<name>.agentmask.npz as extraction and `contactflow "
+                        "imagine` write them, mask videos, or folders of PNGs; nonzero = agent)")
+    p.add_argument("--resize", action="store_true",
+                   help="when a prediction is smaller/larger than its ground truth, cut the ground truth and mask to "
+                        "the prediction's size as the model's processor does (cover + center crop); said in the output")
     p.add_argument("--metrics", default=None,
                    help="comma-separated subset of psnr,ssim,lpips,dreamsim,fid,fvd (default: psnr,ssim + every "
                         "network metric whose weights are present); a listed metric with missing weights is an error")
@@ -91,7 +95,10 @@ def run(args: argparse.Namespace) -> int:
     wanted = list(METRICS) if requested is None else requested
     if args.download_weights:
         _download([m for m in wanted if m in NETWORK_METRICS], args.weights)
-    pred, gt, masks, paths = load_clip_dirs(args.pred, args.gt, args.masks)
+    pred, gt, masks, paths = load_clip_dirs(args.pred, args.gt, args.masks, resize=args.resize)
+    resized = {name: p["resized"] for name, p in paths.items() if "resized" in p}
+    for name, how in resized.items():
+        print(f"resized {name}: {how}", file=sys.stderr)
     extractors, missing = load_extractors([m for m in wanted if m in NETWORK_METRICS], args.weights, args.device)
     if requested is not None and missing:
         metric, why = next(iter(missing.items()))
@@ -100,6 +107,7 @@ def run(args: argparse.Namespace) -> int:
     config = EvalConfig(fvd_frames=args.fvd_frames, fvd_windows=args.fvd_windows,
                         fvd_all_frames=not args.no_fvd_all, bootstrap=args.bootstrap, device=args.device)
     result = evaluate_clips(pred, gt, masks, metrics, extractors, config, skipped=missing, progress=not args.json)
+    result.config["resized"] = resized
     result.write_json(args.out)
     if args.csv:
         result.write_csv(args.csv)

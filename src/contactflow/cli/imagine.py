@@ -3,12 +3,21 @@
 The first frame is an image file or an episode of a LeRobot dataset (``--first-frame DATASET
 --episode ID``; then the flow defaults to the episode's ground-truth contact patch and the real
 clip is shown beside the imagined one). Writes ``imagined.mp4`` and ``side_by_side.mp4`` (the
-imagination, the same with the contact-flow overlay, and the real clip when known).
+imagination, the same with the contact-flow overlay, and the real clip when known). The frame and
+camera are resized and cropped by the model's processor exactly as in training; inputs unlike the
+training inputs (resolution, camera, embodiment) get a warning.
+
+From an episode it also writes ``pred/<clip>.mp4``, ``gt/<clip>.mp4`` (the real clip at model
+resolution) and ``masks/<clip>.agentmask.npz`` (its agent masks), so that ``contactflow evaluate
+--pred OUT/pred --gt OUT/gt --masks OUT/masks`` scores it.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -16,21 +25,24 @@ import torch
 from PIL import Image
 
 from contactflow.cli.verbs import VERBS
+from contactflow.core.agent_masks import encode_agent_masks
+from contactflow.core.atomic import atomic_write_bytes
 from contactflow.core.errors import ValidationError
 from contactflow.core.io import load_flow
 from contactflow.core.video import write_video
 from contactflow.core.viz import overlay, side_by_side
 from contactflow.data.lerobot import LeRobotDataset
-from contactflow.model.configuration_contactflow import DECODE_MODES, PRESETS
-from contactflow.model.dataset import resize_crop_rgb, resize_plan
-from contactflow.model.world_model import ContactFlowWorldModel
+from contactflow.model.configuration_contactflow import DECODE_MODES
+from contactflow.model.predictor import ImagineSettings, load_world_model
+from contactflow.model.processor_contactflow import OutOfDistributionWarning
 
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("imagine", help=VERBS["imagine"],
                               description=__doc__)
     p.add_argument("--model", required=True,
-                   help="a contactflow checkpoint directory, a Wan diffusers directory (with --preset), or a "
+                   help="a committed demo model name (demo_contactflow, ...), a contactflow checkpoint directory, "
+                        "a Wan diffusers directory (with --preset), a Hugging Face id in the local cache, or a "
                         "preset name (random weights; tiny presets only)")
     p.add_argument("--preset", help="preset of a plain Wan diffusers directory")
     p.add_argument("--base", help="Wan directory for a branch-only checkpoint")
@@ -47,38 +59,37 @@ def register(subparsers) -> None:
     p.add_argument("--splat-radius", type=int, default=0)
     p.add_argument("--decode", default="direct", choices=DECODE_MODES,
                    help="how latents become frames (see ContactFlowWorldModel.imagine; default direct)")
+    p.add_argument("--clip-name", help="name of the clip in OUT/pred, OUT/gt, OUT/masks (default "
+                                       "episode_<id>_start<start>)")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=run)
 
 
-def load_world_model(spec: str, preset: str | None = None, base: str | None = None):
-    """A ContactFlowWorldModel from a directory or a preset name."""
-    if Path(spec).is_dir():
-        return ContactFlowWorldModel.from_pretrained(spec, preset=preset, base=base)
-    if spec in PRESETS:
-        if PRESETS[spec].hf_repo is not None:
-            return ContactFlowWorldModel.from_pretrained(PRESETS[spec].default_weights_dir(), preset=spec)
-        return ContactFlowWorldModel.from_preset(spec)
-    raise ValidationError("--model", f"a model directory or one of {sorted(PRESETS)}", repr(spec))
-
-
 def run(args) -> int:
     torch.set_num_threads(1)
-    model = load_world_model(args.model, args.preset, args.base)
-    preset = model.preset
-    H, W = preset.height, preset.width
-    num_frames = args.frames or preset.num_frames
-    real = None
+    wm = load_world_model(args.model, preset=args.preset, base=args.base)
+    processor = wm.processor
+    H, W = processor.config.height, processor.config.width
+    num_frames = args.frames or processor.config.num_frames
+    if num_frames != processor.config.num_frames:
+        processor = type(processor)(dataclasses.replace(processor.config, num_frames=num_frames))
+    stride = processor.config.frame_stride
+    real_src = agent_src = None
+    embodiment = None
     src = Path(args.first_frame)
     if src.is_dir():
         ds = LeRobotDataset(src)
         episode = ds.load_episode(int(args.episode) if (args.episode or "0").isdigit() else args.episode)
         stream = episode.camera_stream(args.camera)
         camera, first_src = stream.camera, np.asarray(stream.rgb[args.start])
-        end = min(len(stream.rgb), args.start + num_frames)
-        real_src = [np.asarray(stream.rgb[t]) for t in range(args.start, end)]
+        frames = [args.start + i * stride for i in range(num_frames)]
+        if frames[-1] < len(stream.rgb):
+            real_src = np.stack([np.asarray(stream.rgb[t]) for t in frames])
+            if stream.segmentation is not None:
+                agent_src = np.stack([stream.agent_mask(t) for t in frames])
         flow = load_flow(args.flow) if args.flow else episode.ground_truth.get("contact_patch")
+        embodiment = episode.robot.embodiment if episode.robot is not None else None
         if flow is None:
             raise ValidationError("--flow", "a flow file (the episode has no ground-truth contact_patch)", "none")
     else:
@@ -86,33 +97,60 @@ def run(args) -> int:
             raise ValidationError("--flow", "a .cflow.safetensors file for an image first frame", "none")
         first_src = np.asarray(Image.open(src).convert("RGB"))
         flow = load_flow(args.flow)
-        camera, real_src = flow.camera, None
+        camera = flow.camera
         if camera is None:
             raise ValidationError("--flow", "a flow with a camera (to project it into the image)", "no camera")
-    if args.start + num_frames > flow.num_frames:
-        raise ValidationError("--frames", f"at most {flow.num_frames - args.start} frames from --start {args.start}",
-                              str(num_frames))
-    flow = flow.crop(args.start, num_frames)
-    src_h, src_w = first_src.shape[:2]
-    rw, rh, left, top = resize_plan(src_w, src_h, W, H)
-    cam = camera.resized(src_w, src_h) if (camera.width, camera.height) != (src_w, src_h) else camera
-    cam = cam.resized(rw, rh).cropped(left, top, W, H)
-    first = resize_crop_rgb(first_src, rw, rh, left, top, W, H)
-    video = model.imagine(first, flow, prompt=args.prompt, steps=args.steps, guidance=args.guidance, seed=args.seed,
-                          camera=cam, splat_radius=args.splat_radius, decode=args.decode)
+    span = (num_frames - 1) * stride + 1
+    if args.start + span > flow.num_frames:
+        raise ValidationError("--frames", f"at most {(flow.num_frames - args.start - 1) // stride + 1} frames from "
+                                          f"--start {args.start} at frame stride {stride}", str(num_frames))
+    flow = flow.crop(args.start, span).resample(stride)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", OutOfDistributionWarning)
+        inputs = processor.prepare(first_src, [flow], camera, embodiment)
+    notes = [str(w.message) for w in caught if issubclass(w.category, OutOfDistributionWarning)]
+    for note in notes:
+        print(f"warning: outside the training distribution: {note}", file=sys.stderr)
+    settings = ImagineSettings(steps=args.steps, guidance=args.guidance, seed=args.seed, prompt=args.prompt,
+                               decode=args.decode)
+    video = wm.model.imagine(inputs.first_frame, inputs.control, prompt=settings.prompt, steps=settings.steps,
+                             guidance=settings.guidance, seed=settings.seed, decode=settings.decode)[0]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    fps = flow.fps
+    fps = processor.config.fps
+    cam = inputs.camera
     write_video(out / "imagined.mp4", video, fps)
     tiles, labels = [video, overlay(video, flow, mode="flow", camera=cam)], ["imagined", "imagined + contact flow"]
-    if real_src is not None and len(real_src) == num_frames:
-        real = np.stack([resize_crop_rgb(f, rw, rh, left, top, W, H) for f in real_src])
+    summary = {"imagined": str(out / "imagined.mp4"), "side_by_side": str(out / "side_by_side.mp4"),
+               "frames": int(video.shape[0]), "height": H, "width": W, "fps": fps, "frame_stride": stride,
+               "model": args.model, "preset": wm.preset.name, "steps": args.steps, "guidance": args.guidance,
+               "seed": args.seed, "decode": args.decode, "source_size": [int(first_src.shape[1]),
+                                                                          int(first_src.shape[0])],
+               "out_of_distribution": notes}
+    if real_src is not None:
+        # the ground truth at model resolution, cut exactly like the model's input: `contactflow
+        # evaluate --pred OUT/pred --gt OUT/gt --masks OUT/masks` scores the imagination
+        w = processor.window(real_src, camera, flow, agent_src)
+        real = w["rgb"]
+        for sub in ("pred", "gt", "masks"):
+            (out / sub).mkdir(exist_ok=True)
+        clip = args.clip_name or f"episode_{episode.episode_id}_start{args.start}"
+        write_video(out / "pred" / f"{clip}.mp4", video, fps)
+        write_video(out / "gt" / f"{clip}.mp4", real, fps)
+        if agent_src is not None:
+            atomic_write_bytes(out / "masks" / f"{clip}.agentmask.npz", encode_agent_masks(w["agent_mask"]))
         tiles.append(overlay(real, flow, mode="flow", camera=cam))
         labels.append("real + contact flow")
+        summary.update({"pred": str(out / "pred" / f"{clip}.mp4"), "gt": str(out / "gt" / f"{clip}.mp4"),
+                        "masks": str(out / "masks" / f"{clip}.agentmask.npz") if agent_src is not None else None,
+                        "evaluate": f"contactflow evaluate --pred {out / 'pred'} --gt {out / 'gt'}"
+                                    + (f" --masks {out / 'masks'}" if agent_src is not None else "")})
     write_video(out / "side_by_side.mp4", side_by_side(*tiles, labels=labels), fps)
-    summary = {"imagined": str(out / "imagined.mp4"), "side_by_side": str(out / "side_by_side.mp4"),
-               "frames": int(video.shape[0]), "height": H, "width": W, "preset": preset.name,
-               "steps": args.steps, "guidance": args.guidance, "seed": args.seed, "decode": args.decode}
     (out / "imagine.json").write_text(json.dumps(summary, indent=2))
-    print(json.dumps(summary) if args.json else f"wrote {summary['imagined']} and {summary['side_by_side']}")
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"wrote {summary['imagined']} and {summary['side_by_side']}")
+        if "evaluate" in summary:
+            print(f"score it: {summary['evaluate']}")
     return 0

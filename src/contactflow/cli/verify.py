@@ -5,22 +5,21 @@ from __future__ import annotations
 
 import json
 from dataclasses import replace
-from pathlib import Path
 
 from contactflow.cli.verbs import VERBS
 from contactflow.core.atomic import atomic_write_json
 from contactflow.demo.config import HELDOUT_SEED_BASE
-from contactflow.demo.run import MODELS_DIR
 from contactflow.demo.scenes import demo_sim_config
-from contactflow.model.world_model import ContactFlowWorldModel
+from contactflow.model.predictor import load_world_model
 from contactflow.verify.sim import measure_verifier
 
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("verify", help=VERBS["verify"], description=__doc__)
     p.add_argument("--model", default="demo_contactflow",
-                   help="world model: a checkpoint folder, a committed demo model name (default "
-                        "demo_contactflow), or 'simulator' (the simulator as a perfect world model: the upper bound)")
+                   help="world model: a committed demo model name (default demo_contactflow), a checkpoint folder, a "
+                        "Hugging Face id in the local cache, or 'simulator' (the simulator as a perfect world model: "
+                        "the upper bound)")
     p.add_argument("--scenes", type=int, default=3, help="simulated scenes (default 3)")
     p.add_argument("--seed", type=int, default=0, help="first scene seed offset")
     p.add_argument("--embodiment", default="panda")
@@ -34,8 +33,7 @@ def register(subparsers) -> None:
 def run(args) -> int:
     model = args.model
     if model != "simulator":
-        path = Path(model) if Path(model).is_dir() else MODELS_DIR / model
-        model = ContactFlowWorldModel.from_pretrained(path)
+        model = load_world_model(model).model
     config = replace(demo_sim_config(), embodiment=args.embodiment)
     seeds = [HELDOUT_SEED_BASE + 500_000 + args.seed + i for i in range(args.scenes)]
     result = measure_verifier(model, config, seeds, steps=args.steps, progress=not args.no_progress)

@@ -30,9 +30,9 @@ BASELINE = "copy frame 0"
 
 
 def run_benchmark(models: dict[str, str | Path], dataset: str | Path, out: str | Path, steps: int = 20,
-                  seed: int = 0, metrics: list[str] | None = None, start: int = 0, num_frames: int = 17,
+                  seed: int = 0, metrics: list[str] | None = None, start: int | None = 0, num_frames: int = 17,
                   episodes: list | None = None, flow_dir: str | None = None, weights_root: str | None = None,
-                  videos: int = 3, progress: bool = True) -> dict:
+                  videos: int = 3, progress: bool = True, frame_stride: int = 1, clips: int | None = None) -> dict:
     """Run the benchmark; returns ``{"table": ..., "results": {model: EvalResult dict}, ...}``.
 
     Args:
@@ -41,8 +41,11 @@ def run_benchmark(models: dict[str, str | Path], dataset: str | Path, out: str |
         out: output folder (table.md, table.json, results.json, report/index.html).
         metrics: metrics to compute (default: psnr, ssim and every network metric whose weights
             are present; the others are listed as skipped with the reason).
-        start: first frame of the scored window in each episode.
-        num_frames: window length (4k + 1).
+        start: first frame of the scored window in each episode; None: any window start.
+        num_frames: window length (4k + 1) in model frames (paper: 49).
+        frame_stride: every n-th source frame is one model frame (e.g. 15 FPS DROID -> ~8 FPS with 2).
+        clips: how many windows to score, drawn without replacement with ``seed`` from the
+            candidates (default: every candidate); the selection is recorded in results.json.
         episodes: episode ids or indices to use (default all).
         flow_dir: contact flows from an extraction run instead of the dataset's ground truth.
     """
@@ -56,12 +59,21 @@ def run_benchmark(models: dict[str, str | Path], dataset: str | Path, out: str |
             raise ValidationError(f"models[{name}]", f"resolution {preset.width}x{preset.height} like the others",
                                   f"{m.preset.width}x{m.preset.height}")
     data = ContactFlowClipDataset(ClipDataConfig(source=str(dataset), flow_dir=flow_dir, num_frames=num_frames,
-                                                 window_stride=1, height=preset.height, width=preset.width,
-                                                 cache_windows=False, episodes=episodes))
-    indices = [i for i, (_, s) in enumerate(data.windows) if s == start]
+                                                 frame_stride=frame_stride, window_stride=1, height=preset.height,
+                                                 width=preset.width, cache_windows=False, episodes=episodes))
+    indices = [i for i, (_, s) in enumerate(data.windows) if start is None or s == start]
     if not indices:
-        raise ValidationError("start", f"a frame where a {num_frames}-frame window fits in the episodes",
-                              f"{start} (no window starts there)")
+        raise ValidationError("start", f"a frame where a {num_frames}-frame window (stride {frame_stride}) fits in "
+                                       "the episodes", f"{start} (no window starts there)")
+    if clips is not None:
+        if clips < 1:
+            raise ValidationError("clips", "a positive number of clips", str(clips))
+        if clips > len(indices):
+            raise ValidationError("clips", f"at most {len(indices)} (the candidate windows)", str(clips))
+        pick = np.random.default_rng(seed).choice(len(indices), size=clips, replace=False)
+        indices = [indices[i] for i in sorted(pick)]
+    selection = [{"episode_id": data.windows[i][0], "start": int(data.windows[i][1]), "frame_stride": frame_stride,
+                  "frames": num_frames} for i in indices]
     wanted = list(metrics) if metrics is not None else list(METRICS)
     extractors, missing = load_extractors(wanted, weights_root)
     if metrics is None:
@@ -86,7 +98,8 @@ def run_benchmark(models: dict[str, str | Path], dataset: str | Path, out: str |
         encoding = ("none" if name not in models or not _uses_control(models[name])
                     else "robot silhouette" if sources[name] == "robot_silhouette" else "7ch contact flow")
         rows.append(TableRow.from_result(res, approach=name, backbone=preset.name, action_encoding=encoding))
-    note = (f"{len(gt)} held-out clips of {num_frames} frames (scored: frames 1..{num_frames - 1}) at "
+    note = (f"{len(gt)} held-out clips of {num_frames} frames at frame stride {frame_stride} (scored: frames "
+            f"1..{num_frames - 1}; FID/FVD N and clip length beside each value) at "
             f"{preset.width}x{preset.height}, {steps} sampling steps, seed {seed}; PSNR/SSIM/LPIPS/DreamSim outside "
             f"the agent mask. Skipped: {', '.join(f'{m} ({why})' for m, why in missing.items()) or 'none'}.")
     table = Table(f"World-model rollouts on {Path(dataset).name}", rows, note=note)
@@ -95,7 +108,9 @@ def run_benchmark(models: dict[str, str | Path], dataset: str | Path, out: str |
     atomic_write_json(out / "results.json", {"settings": {"models": {k: str(v) for k, v in models.items()},
                                                           "dataset": str(dataset), "steps": steps, "seed": seed,
                                                           "start": start, "num_frames": num_frames,
-                                                          "flow_dir": flow_dir}, "results": results})
+                                                          "frame_stride": frame_stride, "clips": clips,
+                                                          "flow_dir": flow_dir}, "clip_selection": selection,
+                                              "results": results})
     entries = []
     for clip in list(gt)[:videos]:
         vids = {"ground truth": gt[clip], **{name: preds[name][clip] for name in preds},
@@ -104,7 +119,7 @@ def run_benchmark(models: dict[str, str | Path], dataset: str | Path, out: str |
         entries.append(ClipEntry(clip, vids, per, fps=float(flows[clip].fps)))
     html = write_report(out / "report", table.title, [table], entries, notes=[note])
     return {"table": table.to_dict(), "markdown": table.to_markdown(), "report_html": str(html),
-            "clips": len(gt), "skipped": missing}
+            "clips": len(gt), "clip_selection": selection, "skipped": missing}
 
 
 def _uses_control(checkpoint: str | Path) -> bool:

@@ -20,6 +20,8 @@ import numpy as np
 from PIL import Image, UnidentifiedImageError
 from tqdm import tqdm
 
+from contactflow.core.agent_masks import SUFFIX as AGENT_MASK_SUFFIX
+from contactflow.core.agent_masks import load_agent_masks
 from contactflow.core.errors import (
     ContactFlowError,
     FileFormatError,
@@ -27,6 +29,7 @@ from contactflow.core.errors import (
     MissingWeightsError,
     ValidationError,
 )
+from contactflow.core.resize import ResizePlan
 from contactflow.core.video import read_video
 from contactflow.metrics.dreamsim import Embedder, dreamsim_frames, load_dreamsim
 from contactflow.metrics.features import FeatureExtractor
@@ -348,7 +351,9 @@ def list_clips(directory: str | Path, what: str = "clips") -> dict[str, Path]:
         raise FileFormatError(directory, f"{what} directory not found")
     found: dict[str, Path] = {}
     for entry in sorted(directory.iterdir()):
-        if entry.is_file() and entry.suffix.lower() in VIDEO_EXTS:
+        if what == "masks" and entry.is_file() and entry.name.endswith(AGENT_MASK_SUFFIX):
+            name = entry.name[:-len(AGENT_MASK_SUFFIX)]  # extraction's / imagine's mask files
+        elif entry.is_file() and entry.suffix.lower() in VIDEO_EXTS:
             name = entry.stem
         elif entry.is_dir() and _frame_files(entry):
             name = entry.name
@@ -358,8 +363,9 @@ def list_clips(directory: str | Path, what: str = "clips") -> dict[str, Path]:
             raise FileFormatError(entry, f"two {what} named '{name}' ({found[name].name} and {entry.name})")
         found[name] = entry
     if not found:
-        raise FileFormatError(directory, f"no {what} found (expected {'/'.join(VIDEO_EXTS)} files or folders of "
-                                         f"{'/'.join(IMAGE_EXTS)} frames)")
+        extra = f", {AGENT_MASK_SUFFIX} files" if what == "masks" else ""
+        raise FileFormatError(directory, f"no {what} found (expected {'/'.join(VIDEO_EXTS)} files{extra} or folders "
+                                         f"of {'/'.join(IMAGE_EXTS)} frames)")
     return found
 
 
@@ -421,11 +427,14 @@ def _agent_from_png(img: np.ndarray, path: Path) -> np.ndarray:
 
 
 def read_mask(path: str | Path) -> np.ndarray:
-    """(T, H, W) bool agent mask from a mask video (any channel > 127) or a PNG folder (nonzero = agent).
+    """(T, H, W) bool agent mask from an ``.agentmask.npz`` file, a mask video (any channel > 127) or a
+    PNG folder (nonzero = agent).
 
     PNG frames may be grey, LA, RGB or RGBA; alpha is ignored (see :func:`_agent_from_png`).
     """
     path = Path(path)
+    if path.name.endswith(AGENT_MASK_SUFFIX):
+        return load_agent_masks(path)
     if path.is_dir():
         files = _frame_files(path)
         if not files:
@@ -440,9 +449,17 @@ def read_mask(path: str | Path) -> np.ndarray:
 
 
 def load_clip_dirs(pred_dir: str | Path, gt_dir: str | Path, masks_dir: str | Path | None = None,
+                   resize: bool = False,
                    ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], dict[str, np.ndarray] | None,
                               dict[str, dict[str, Path]]]:
     """Read and pair the clips of ``pred_dir`` and ``gt_dir`` (and masks) by name.
+
+    Args:
+        resize: when a prediction's frames are smaller or larger than its ground truth's, cut the
+            ground truth (and its mask) to the prediction's size the way the world model's processor
+            cuts its inputs (resize to cover, keeping the aspect ratio, then center-crop;
+            :class:`ResizePlan`); the mask is agent wherever any source pixel under it is. Without
+            it, a size mismatch is an error. Each resized clip gets ``paths[name]["resized"]``.
 
     Returns:
         (pred, gt, masks or None, paths) with ``paths[name] = {"pred": .., "gt": .., "mask": ..}``.
@@ -468,16 +485,26 @@ def load_clip_dirs(pred_dir: str | Path, gt_dir: str | Path, masks_dir: str | Pa
         if p.shape[0] != g.shape[0]:
             raise FileFormatError(pred_paths[name], f"{p.shape[0]} frames, but the ground truth "
                                                     f"{gt_paths[name]} has {g.shape[0]}")
+        plan = None
         if p.shape[1:3] != g.shape[1:3]:
-            raise FileFormatError(pred_paths[name], f"frames are {p.shape[2]}x{p.shape[1]}, but the ground truth "
-                                                    f"{gt_paths[name]} is {g.shape[2]}x{g.shape[1]}")
+            if not resize:
+                raise FileFormatError(pred_paths[name], f"frames are {p.shape[2]}x{p.shape[1]}, but the ground truth "
+                                                        f"{gt_paths[name]} is {g.shape[2]}x{g.shape[1]} (pass "
+                                                        f"--resize to cut the ground truth to the prediction's size)")
+            plan = ResizePlan.cover(g.shape[2], g.shape[1], p.shape[2], p.shape[1])
+            g = np.stack([plan.rgb(f) for f in g])
         pred[name], gt[name] = p, g
         paths[name] = {"pred": pred_paths[name], "gt": gt_paths[name]}
+        if plan is not None:
+            paths[name]["resized"] = (f"ground truth {plan.src_width}x{plan.src_height} -> {plan.width}x{plan.height}"
+                                      f" (resized to {plan.resized_width}x{plan.resized_height}, center-cropped)")
         if mask_paths is not None:
             if name not in mask_paths:
                 raise FileFormatError(Path(masks_dir) / name, f"no mask for clip '{name}' (expected {name}.mp4 or "
                                                               f"a folder {name}/ of PNG frames)")
             m = read_mask(mask_paths[name])
+            if plan is not None and m.shape[1:] == (plan.src_height, plan.src_width):
+                m = np.stack([plan.mask(f) for f in m])
             if m.shape != g.shape[:3]:
                 raise FileFormatError(
                     mask_paths[name], f"mask has {m.shape[0]} frames of {m.shape[2]}x{m.shape[1]}, "

@@ -63,7 +63,8 @@ def fid(
     fa = frame_features(pred_clips, extractor, batch_size, device)
     fb = frame_features(gt_clips, extractor, batch_size, device)
     result = frechet_from_features(fa, fb, bootstrap=bootstrap, seed=seed)
-    return DistributionScore("fid", result, "frames", len(pred_clips), clip_length_of(list(pred_clips) + list(gt_clips)))
+    lengths = clip_length_of(list(pred_clips) + list(gt_clips))
+    return DistributionScore("fid", result, "frames", len(pred_clips), lengths)
 
 
 def clip_length_of(clips: Sequence[np.ndarray]) -> int | str:

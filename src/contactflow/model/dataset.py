@@ -9,11 +9,11 @@ Sources:
   ``<episode_id>.cflow.safetensors`` (``contactflow.core.io.load_flow``), used instead of the
   ground truth.
 
-Every window is resized so that it covers (height, width) and center-cropped, with the camera
-intrinsics updated by ``Camera.resized`` / ``Camera.cropped`` so that the rasterized contact flow
-(``contactflow.core.raster.rasterize``) stays aligned with the pixels. Agent masks come from the
-segmentation (``CameraStream.agent_mask``); a pixel of the output is agent when any source pixel
-under it is.
+Every window goes through the model's processor (``model/processor_contactflow.py``): resized so
+that it covers (height, width) and center-cropped, with the camera intrinsics updated by
+``Camera.resized`` / ``Camera.cropped`` so that the rasterized contact flow stays aligned with the
+pixels, and normalized to [-1, 1]. Agent masks come from the segmentation
+(``CameraStream.agent_mask``); a pixel of the output is agent when any source pixel under it is.
 """
 
 from __future__ import annotations
@@ -27,26 +27,24 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from PIL import Image
 from safetensors.torch import load_file, save_file
 from tqdm import tqdm
 
 from contactflow.core.atomic import atomic_path, atomic_write_bytes
 from contactflow.core.errors import FileFormatError, ValidationError
 from contactflow.core.io import load_flow
-from contactflow.core.raster import rasterize
 from contactflow.data.lerobot import LeRobotDataset
 from contactflow.model.configuration_contactflow import check_clip_frames
+from contactflow.model.processor_contactflow import (
+    CONTROL_SOURCES,
+    ContactFlowProcessor,
+    ProcessorConfig,
+    ResizePlan,
+    silhouette_control,
+)
 
-CONTROL_SOURCES = ("contact_flow", "robot_silhouette")
-
-
-def silhouette_control(agent_mask: np.ndarray) -> np.ndarray:
-    """(T, H, W) bool actor mask -> (T, 7, H, W) float32 control video: the mask in ``w``."""
-    control = np.zeros((agent_mask.shape[0], 7, *agent_mask.shape[1:]), np.float32)
-    control[:, 6] = agent_mask
-    return control
-
+__all__ = ["CONTROL_SOURCES", "ClipDataConfig", "ContactFlowClipDataset", "resize_crop_mask", "resize_crop_rgb",
+           "resize_plan", "silhouette_control"]
 
 @dataclass
 class ClipDataConfig:
@@ -98,29 +96,31 @@ class ClipDataConfig:
                 raise ValidationError(f"data.{name}", "a positive integer", repr(v))
 
 
+# The geometry lives in the processor (model/processor_contactflow.py); these wrappers keep the
+# older call signature for the demo's held-out evaluation.
 def resize_plan(src_width: int, src_height: int, width: int, height: int) -> tuple[int, int, int, int]:
-    """Scale to cover (width, height) keeping the aspect ratio, then center-crop.
-
-    Returns:
-        (resized_width, resized_height, crop_left, crop_top)
-    """
-    s = max(width / src_width, height / src_height)
-    rw, rh = max(width, round(src_width * s)), max(height, round(src_height * s))
-    return rw, rh, (rw - width) // 2, (rh - height) // 2
+    """(resized_width, resized_height, crop_left, crop_top) of :meth:`ResizePlan.cover`."""
+    p = ResizePlan.cover(src_width, src_height, width, height)
+    return p.resized_width, p.resized_height, p.left, p.top
 
 
 def resize_crop_rgb(frame: np.ndarray, rw: int, rh: int, left: int, top: int, width: int, height: int) -> np.ndarray:
-    img = Image.fromarray(frame)
-    if img.size != (rw, rh):
-        img = img.resize((rw, rh), Image.Resampling.BOX if rw < frame.shape[1] else Image.Resampling.BILINEAR)
-    return np.asarray(img)[top:top + height, left:left + width]
+    """:meth:`ResizePlan.rgb` of an explicit plan."""
+    return ResizePlan(frame.shape[1], frame.shape[0], rw, rh, left, top, width, height).rgb(frame)
 
 
 def resize_crop_mask(mask: np.ndarray, rw: int, rh: int, left: int, top: int, width: int, height: int) -> np.ndarray:
-    img = Image.fromarray(mask.astype(np.float32))
-    if img.size != (rw, rh):
-        img = img.resize((rw, rh), Image.Resampling.BOX)
-    return np.asarray(img)[top:top + height, left:left + width] > 0.0
+    """:meth:`ResizePlan.mask` of an explicit plan."""
+    return ResizePlan(mask.shape[1], mask.shape[0], rw, rh, left, top, width, height).mask(mask)
+
+
+def data_processor(config: ClipDataConfig, fps: float, train_source_size: tuple[int, int] | None = None,
+                   train_embodiments: tuple[str, ...] = ()) -> ContactFlowProcessor:
+    """The processor of a training data configuration (saved with the checkpoint trained on it)."""
+    return ContactFlowProcessor(ProcessorConfig(
+        height=config.height, width=config.width, num_frames=config.num_frames, frame_stride=config.frame_stride,
+        fps=fps, splat_radius=config.splat_radius, control_source=config.control_source,
+        train_source_size=train_source_size, train_embodiments=train_embodiments))
 
 
 class ContactFlowClipDataset(torch.utils.data.Dataset):
@@ -157,6 +157,10 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
         self._episodes: OrderedDict = OrderedDict()
         self._cache: dict[int, dict] = {}
         self._latents = self._open_latents() if config.latents_dir else None
+        fps = float(getattr(self.dataset, "fps", 0) or 0) / config.frame_stride
+        self.processor = data_processor(config, fps if fps > 0 else 8.0)
+        self._source_size: tuple[int, int] | None = None
+        self._embodiments: set[str] = set()
 
     def __len__(self) -> int:
         return len(self.windows)
@@ -181,31 +185,30 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
         return episode.ground_truth[c.ground_truth_key]
 
     def window(self, index: int) -> dict:
-        """The prepared window (numpy arrays + camera), uncached."""
+        """The prepared window (numpy arrays + camera), uncached, cut and scaled by :attr:`processor`."""
         c = self.config
         eid, start = self.windows[index]
         episode = self._episode(eid)
         stream = episode.camera_stream(c.camera)
-        cam = stream.camera
-        rw, rh, left, top = resize_plan(cam.width, cam.height, c.width, c.height)
-        camera = cam.resized(rw, rh).cropped(left, top, c.width, c.height)
         frames = [start + i * c.frame_stride for i in range(c.num_frames)]
-        rgb = np.stack([resize_crop_rgb(np.asarray(stream.rgb[t]), rw, rh, left, top, c.width, c.height)
-                        for t in frames])
-        if stream.segmentation is not None:
-            agent = np.stack([resize_crop_mask(stream.agent_mask(t), rw, rh, left, top, c.width, c.height)
-                              for t in frames])
-        else:
-            agent = np.zeros((c.num_frames, c.height, c.width), bool)
-        flow = self._flow(episode)
+        rgb = np.stack([np.asarray(stream.rgb[t]) for t in frames])
+        agent = np.stack([stream.agent_mask(t) for t in frames]) if stream.segmentation is not None else None
         span = (c.num_frames - 1) * c.frame_stride + 1
-        flow = flow.crop(start, span).resample(c.frame_stride)
-        if c.control_source == "robot_silhouette":
-            control = silhouette_control(agent)
-        else:
-            control = rasterize(flow, c.height, c.width, camera=camera, splat_radius=c.splat_radius).video
-        return {"rgb": rgb, "control": control, "agent_mask": agent, "camera": camera, "flow": flow,
-                "prompt": episode.language or "", "episode_id": eid, "start": start, "episode": episode}
+        flow = self._flow(episode).crop(start, span).resample(c.frame_stride)
+        w = self.processor.window(rgb, stream.camera, flow, agent)
+        if self._source_size is None:
+            self._source_size = (stream.camera.width, stream.camera.height)
+        if episode.robot is not None:
+            self._embodiments.add(episode.robot.embodiment)
+        return {"rgb": w["rgb"], "control": w["control"], "agent_mask": w["agent_mask"], "camera": w["camera"],
+                "flow": flow, "prompt": episode.language or "", "episode_id": eid, "start": start, "episode": episode}
+
+    def checkpoint_processor(self) -> ContactFlowProcessor:
+        """:attr:`processor` plus what the windows read so far say about the training inputs (source
+        frame size, embodiments), for the out-of-distribution warning at inference."""
+        if self._source_size is None:
+            self.window(0)
+        return data_processor(self.config, self.processor.config.fps, self._source_size, tuple(self._embodiments))
 
     def __getitem__(self, index: int) -> dict:
         if index in self._cache:
@@ -226,7 +229,7 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
         control = torch.zeros(C, T * H * W)
         control[:, torch.from_numpy(w["control_index"])] = torch.from_numpy(w["control_values"])
         item = {
-            "video": torch.from_numpy(w["rgb"].astype(np.float32) / 127.5 - 1.0).permute(3, 0, 1, 2).contiguous(),
+            "video": self.processor.to_model(w["rgb"]),
             "control": control.reshape(C, T, H, W),
             "agent_mask": torch.from_numpy(w["agent_mask"].astype(np.float32)),
             "prompt": w["prompt"], "episode_id": w["episode_id"], "start": w["start"],

@@ -7,15 +7,14 @@ the last axis, ``shape``), ``<out>/qc/<id>.qc.json`` (the QC record).
 
 from __future__ import annotations
 
-import io
 import json
 import re
 from pathlib import Path
 
 import numpy as np
 
+from contactflow.core.agent_masks import encode_agent_masks, load_agent_masks  # noqa: F401 (load_agent_masks: re-exported)
 from contactflow.core.atomic import atomic_write_bytes, atomic_write_json
-from contactflow.core.errors import FileFormatError
 from contactflow.core.io import save_flow
 
 
@@ -28,23 +27,6 @@ def output_paths(out_dir: str | Path, episode_id: str) -> dict[str, Path]:
     out, name = Path(out_dir), safe_name(episode_id)
     return {"flow": out / "flows" / f"{name}.cflow.safetensors", "agent_masks": out / "masks" / f"{name}.agentmask.npz",
             "qc": out / "qc" / f"{name}.qc.json"}
-
-
-def encode_agent_masks(masks: np.ndarray) -> bytes:
-    masks = np.asarray(masks, bool)
-    buf = io.BytesIO()
-    np.savez_compressed(buf, packed=np.packbits(masks, axis=-1), shape=np.asarray(masks.shape, np.int64))
-    return buf.getvalue()
-
-
-def load_agent_masks(path: str | Path) -> np.ndarray:
-    """(T, H, W) bool agent masks from an ``.agentmask.npz`` file."""
-    try:
-        with np.load(path) as z:
-            shape = tuple(int(x) for x in z["shape"])
-            return np.unpackbits(z["packed"], axis=-1, count=shape[-1]).astype(bool).reshape(shape)
-    except (OSError, KeyError, ValueError) as exc:
-        raise FileFormatError(path, f"not an agent-mask file: {exc}") from exc
 
 
 def write_outputs(out_dir: str | Path, episode_id: str, flow, agent_masks: np.ndarray | None,
