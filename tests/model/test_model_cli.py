@@ -78,3 +78,27 @@ def test_evaluate_resizes_the_ground_truth_to_the_prediction_only_when_asked(syn
     err = capsys.readouterr().err
     assert "ground truth 64x48 -> 32x32" in err
     assert "64x48 -> 32x32" in json.loads((tmp_path / "r.json").read_text())["config"]["resized"]["c"]
+
+
+def test_a_training_run_you_can_watch_logs_to_tensorboard_with_validation_rollouts(synthetic_dataset, tmp_path,
+                                                                                  capsys):
+    out = tmp_path / "run"
+    rc = main(["train", "tiny", "--data", str(synthetic_dataset), "--output", str(out), "--max-steps", "2",
+               "--batch-size", "1", "--set", "data.num_frames=9", "--set", "data.height=32", "--set",
+               "data.width=32", "--set", "checkpoint_every=0", "--set", "log_every=1", "--set", "validate_every=2",
+               "--set", "validation_steps=1", "--set", 'data.episodes=["syn_0"]', "--set",
+               'validation_episodes=["syn_1"]', "--json"])
+    assert rc == 0
+    events = list((out / "tensorboard").rglob("events.out.tfevents.*"))
+    assert events and events[0].stat().st_size > 0
+    lines = [json.loads(x) for x in (out / "train_log.jsonl").read_text().splitlines()]
+    val = [x for x in lines if "val_psnr_masked" in x]
+    assert len(val) == 1 and val[0]["step"] == 2 and 0 < val[0]["val_psnr_masked"] <= 100
+    assert list((out / "validation").glob("step0000002_clip0.mp4"))
+    processor = json.loads((out / "final" / "processor_config.json").read_text())
+    assert processor["height"] == 32 and processor["num_frames"] == 9 and processor["train_source_size"] == [64, 48]
+    # validation episodes must be held out
+    rc = main(["train", "tiny", "--data", str(synthetic_dataset), "--output", str(tmp_path / "bad"), "--max-steps",
+               "1", "--set", "data.num_frames=9", "--set", "data.height=32", "--set", "data.width=32",
+               "--set", "validate_every=1", "--set", 'validation_episodes=["syn_1"]'])
+    assert rc == 2 and "in the training data" in capsys.readouterr().err

@@ -12,6 +12,7 @@ from contactflow.model.configuration_contactflow import PRESETS
 from contactflow.model.dataset import ClipDataConfig
 
 TRAINABLE = ("branch", "all")
+TRACKERS = ("tensorboard", "wandb", "none")
 PRECISIONS = ("no", "bf16", "fp16")
 LR_SCHEDULES = ("constant", "cosine")
 
@@ -56,6 +57,14 @@ class TrainConfig:
         num_workers: data-loader workers.
         num_threads: torch CPU threads (1 on shared machines).
         time_limit_s: stop (and save) after this many seconds of training (0 = no limit).
+        log_with: experiment tracker of accelerate: ``"tensorboard"`` (default; event files in
+            ``output_dir/tensorboard``, ``tensorboard --logdir output_dir``), ``"wandb"`` or ``"none"``
+            (the JSONL log is always written).
+        validate_every: every n steps, imagine held-out windows and log agent-masked PSNR/SSIM and
+            the clips (0 = never).
+        validation_episodes: episode ids or indices held out for validation (their first window each).
+        validation_clips: at most this many validation windows.
+        validation_steps: sampler steps of the validation rollouts (few: a progress signal, not a score).
     """
 
     preset: str = "tiny"
@@ -89,6 +98,11 @@ class TrainConfig:
     num_workers: int = 0
     num_threads: int = 1
     time_limit_s: float = 0.0
+    log_with: str = "tensorboard"
+    validate_every: int = 0
+    validation_episodes: list | None = None
+    validation_clips: int = 2
+    validation_steps: int = 8
 
     def __post_init__(self):
         if isinstance(self.data, dict):
@@ -103,6 +117,10 @@ class TrainConfig:
             raise ValidationError("min_lr_ratio", "a fraction in [0, 1]", repr(self.min_lr_ratio))
         if not 0.0 <= self.control_dropout < 1.0:
             raise ValidationError("control_dropout", "a probability in [0, 1)", repr(self.control_dropout))
+        if self.log_with not in TRACKERS:
+            raise ValidationError("log_with", f"one of {TRACKERS}", repr(self.log_with))
+        if self.validate_every and not self.validation_episodes:
+            raise ValidationError("validation_episodes", "held-out episode ids when validate_every > 0", "none")
         for name in ("max_steps", "batch_size", "gradient_accumulation"):
             if int(getattr(self, name)) < 1:
                 raise ValidationError(name, "a positive integer", repr(getattr(self, name)))

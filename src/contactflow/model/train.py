@@ -22,10 +22,13 @@ import torch
 from safetensors.torch import load_file, save_file
 from tqdm import tqdm
 
-from contactflow.core.errors import FileFormatError, MissingWeightsError, ValidationError
+from contactflow.core.errors import FileFormatError, MissingWeightsError, ValidationError, require
+from contactflow.core.video import write_video
+from contactflow.core.viz import side_by_side
 from contactflow.model.configuration_contactflow import check_clip_size, get_preset
 from contactflow.model.configuration_train import TrainConfig
 from contactflow.model.dataset import ContactFlowClipDataset, check_latents_vae
+from contactflow.model.validation import filmstrip, validate, validation_dataset
 from contactflow.model.world_model import ContactFlowWorldModel
 
 LOG_NAME = "train_log.jsonl"
@@ -211,8 +214,12 @@ def train(config: TrainConfig, progress: bool = True) -> dict:
     preset = get_preset(config.preset)
     d = config.data
     check_clip_size(preset, d.num_frames, d.height, d.width, "data")
+    if config.log_with != "none":  # accelerate drops a tracker whose package is missing: refuse instead
+        require(config.log_with, "model" if config.log_with == "tensorboard" else "wandb",
+                f"training logs (log_with={config.log_with!r}; 'none' writes only {LOG_NAME})")
     accelerator = Accelerator(
         mixed_precision=config.mixed_precision, gradient_accumulation_steps=config.gradient_accumulation,
+        log_with=None if config.log_with == "none" else config.log_with, project_dir=config.output_dir,
         kwargs_handlers=[DistributedDataParallelKwargs(find_unused_parameters=preset.two_experts)])
     set_seed(config.seed)
     model = load_model(config)
@@ -236,6 +243,12 @@ def train(config: TrainConfig, progress: bool = True) -> dict:
             if module is not None:
                 module.enable_gradient_checkpointing()
     dataset = ContactFlowClipDataset(d)
+    held_out = validation_dataset(config)
+    if held_out is not None:
+        overlap = sorted(set(held_out[0].episode_ids) & set(dataset.episode_ids))
+        if overlap:
+            raise ValidationError("validation_episodes", "episodes not trained on (set data.episodes to the training "
+                                                         "episodes)", f"{overlap} are in the training data")
     dataset.warm(progress=progress and accelerator.is_main_process)
     sampler = EpochSampler(len(dataset), config.seed)
     loader = torch.utils.data.DataLoader(dataset, batch_size=config.batch_size, sampler=sampler, collate_fn=collate,
@@ -255,6 +268,8 @@ def train(config: TrainConfig, progress: bool = True) -> dict:
     if accelerator.is_main_process:
         out.mkdir(parents=True, exist_ok=True)
         (out / "train_config.json").write_text(json.dumps(config.to_dict(), indent=2))
+    if config.log_with != "none":
+        accelerator.init_trackers(config.log_with, config=_scalar_config(config))
     batches_per_epoch = len(loader)
     micro = step * config.gradient_accumulation
     epoch, skip = divmod(micro, batches_per_epoch)
@@ -297,8 +312,12 @@ def train(config: TrainConfig, progress: bool = True) -> dict:
                 if accelerator.is_main_process:
                     with log_path.open("a") as f:
                         f.write(json.dumps(line) + "\n")
+                accelerator.log({"train/loss": last_loss, "train/lr": line["lr"],
+                                 "train/sec_per_step": line["sec_per_step"]}, step=step)
                 bar.set_postfix(loss=f"{last_loss:.4f}")
                 window, t_last = [], now
+            if held_out is not None and step % config.validate_every == 0 and accelerator.is_main_process:
+                _validation_pass(model, held_out, config, step, out, accelerator, log_path)
             over_time = config.time_limit_s > 0 and time.time() - t_start > config.time_limit_s
             if config.checkpoint_every and step % config.checkpoint_every == 0 or over_time or step == config.max_steps:
                 save_checkpoint(out / f"checkpoint-{step}", accelerator, params, optimizer, lr_scheduler, step, config)
@@ -314,9 +333,46 @@ def train(config: TrainConfig, progress: bool = True) -> dict:
         include_backbone = config.trainable == "all" or preset.hf_repo is None
         model.save_pretrained(final, include_backbone=include_backbone and config.lora_rank == 0,
                               extra={"train": {"steps": step, "config": config.to_dict()}})
+        dataset.checkpoint_processor().save_pretrained(final)  # the processor travels with the weights
     accelerator.wait_for_everyone()
+    accelerator.end_training()
     return {"steps": step, "loss": last_loss, "seconds": time.time() - t_start, "output_dir": str(out),
             "final": str(final), "log": str(log_path), "stopped_early": stopped_early}
+
+
+def _scalar_config(config: TrainConfig) -> dict:
+    """The config flattened to scalars (``data.height`` ...), as trackers' hyper-parameter tables need."""
+    flat = {}
+    for key, value in config.to_dict().items():
+        items = value.items() if isinstance(value, dict) else [(None, value)]
+        for sub, v in items:
+            name = key if sub is None else f"{key}.{sub}"
+            flat[name] = v if isinstance(v, (int, float, str, bool)) else json.dumps(v)
+    return flat
+
+
+def _validation_pass(model, held_out, config: TrainConfig, step: int, out: Path, accelerator, log_path: Path) -> None:
+    """Imagine the held-out windows; log the agent-masked scores and the clips (mp4 + tracker image)."""
+    data, indices = held_out
+    was_training = {name: m.training for name, m in model.modules().items()}
+    for m in model.modules().values():
+        m.eval()
+    try:
+        result = validate(model, data, indices, config.validation_steps)
+    finally:
+        for name, m in model.modules().items():
+            m.train(was_training[name])
+    accelerator.log(result.scalars(), step=step)
+    with log_path.open("a") as f:
+        f.write(json.dumps({"step": step, **{k.replace("/", "_"): v for k, v in result.scalars().items()}}) + "\n")
+    folder = out / "validation"
+    folder.mkdir(exist_ok=True)
+    for k, (real, imagined) in enumerate(result.clips.values()):
+        write_video(folder / f"step{step:07d}_clip{k}.mp4", side_by_side(real, imagined, labels=["real", "imagined"]),
+                    data.processor.config.fps)
+        if config.log_with == "tensorboard":
+            writer = accelerator.get_tracker("tensorboard", unwrap=True)
+            writer.add_image(f"val/clip{k}", filmstrip(real, imagined), step, dataformats="HWC")
 
 
 def _prune(out: Path, keep: int, accelerator) -> None:
