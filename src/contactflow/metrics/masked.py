@@ -184,20 +184,19 @@ def psnr_frames(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray | None = Non
     with torch.no_grad():
         for sl in _chunks(len(pred), dev):
             p, g = _to_torch(pred[sl], dev), _to_torch(gt[sl], dev)
-            if exact:  # exact integer arithmetic: int32 differences and squares, int64 sums
+            if exact:  # exact integer arithmetic: int32 differences, squares and per-pixel sums
                 diff = p.to(torch.int32) - g.to(torch.int32)
-                sq = diff * diff
             else:
                 diff = p.to(torch.float64) - g.to(torch.float64)
-                sq = diff * diff
+            sq = (diff * diff).sum(dim=1)  # (N, H, W): summed over the 3 channels
             if valid is None:
-                total = sq.sum(dim=(1, 2, 3), dtype=torch.float64)
-                count = torch.full_like(total, sq[0].numel())
+                total = sq.sum(dim=(1, 2), dtype=torch.float64)
+                count = torch.full_like(total, 3 * sq[0].numel())
             else:
-                v = torch.from_numpy(np.ascontiguousarray(valid[sl])).to(dev)[:, None]
+                v = torch.from_numpy(np.ascontiguousarray(valid[sl])).to(dev)
                 total = torch.where(v, sq, torch.zeros((), dtype=sq.dtype, device=dev)).sum(
-                    dim=(1, 2, 3), dtype=torch.float64)
-                count = v.sum(dim=(1, 2, 3), dtype=torch.float64) * sq.shape[1]
+                    dim=(1, 2), dtype=torch.float64)
+                count = v.sum(dim=(1, 2), dtype=torch.float64) * 3
             mse[sl] = (total / count).cpu().numpy()
     _raise_not_finite(mse, "PSNR", source)
     with np.errstate(divide="ignore"):

@@ -64,4 +64,132 @@ def package_model(final_dir: str | Path, dest: str | Path, vae_from: str | Path 
     model.save_pretrained(dest, extra=extra)
     for f in files:
         shutil.copy(f, dest / Path(f).name)
+    for name in ("processor_config.json",):
+        if (Path(final_dir) / name).is_file():
+            shutil.copy(Path(final_dir) / name, dest / name)
+    write_diffusers_index(dest, model)
+    strip_machine_paths(dest)
     return dest
+
+
+# --- the diffusers layout ------------------------------------------------------------------------
+
+PIPELINE_CLASS = {"ti2v": "WanPipeline", "i2v": "WanImageToVideoPipeline", "vace": "WanVACEPipeline"}
+PATH_FIELDS = ("source", "flow_dir", "latents_dir", "weights", "output_dir", "resume", "from", "vae_from")
+
+
+def write_diffusers_index(path: str | Path, model: ContactFlowWorldModel) -> Path:
+    """Make a full checkpoint open with a stock ``diffusers.DiffusionPipeline.from_pretrained``.
+
+    Writes ``tokenizer/`` (when missing) and ``model_index.json`` naming the stock Wan pipeline of
+    the preset's conditioning (``WanPipeline`` for TI2V, ``WanImageToVideoPipeline``,
+    ``WanVACEPipeline``) and its components: ``transformer`` (``WanTransformer3DModel`` /
+    ``WanVACETransformer3DModel``), ``vae``, ``text_encoder``, ``tokenizer``, ``scheduler``. The
+    contact-flow branch (``branch/``) is ours: a stock pipeline ignores it (it samples the frozen
+    backbone without control); ``ContactFlowWorldModel.from_pretrained`` / ``load_world_model``
+    load everything.
+    """
+    import diffusers
+
+    path = Path(path)
+    preset = model.preset
+    if not (path / "transformer").is_dir():
+        raise ValidationError("checkpoint", "a full checkpoint (include_backbone=True) for a diffusers layout",
+                              f"{path} holds only the branch")
+    if not (path / "tokenizer").is_dir() and model.tokenizer is not None:
+        model.tokenizer.save_pretrained(path / "tokenizer")
+    transformer = "WanVACETransformer3DModel" if preset.variant == "vace" else "WanTransformer3DModel"
+    index = {
+        "_class_name": PIPELINE_CLASS[preset.conditioning],
+        "_diffusers_version": diffusers.__version__,
+        "scheduler": ["diffusers", type(model.scheduler).__name__],
+        "text_encoder": ["transformers", type(model.text_encoder).__name__],
+        "tokenizer": ["transformers", type(model.tokenizer).__name__],
+        "transformer": ["diffusers", transformer],
+        "transformer_2": ["diffusers", transformer] if model.transformer_2 is not None else [None, None],
+        "vae": ["diffusers", type(model.vae).__name__],
+        "boundary_ratio": preset.boundary_ratio,
+    }
+    if preset.conditioning == "i2v":
+        index.update(image_encoder=[None, None], image_processor=[None, None])
+    if preset.conditioning != "vace":
+        index["expand_timesteps"] = preset.conditioning == "ti2v"
+    out = path / "model_index.json"
+    out.write_text(json.dumps(index, indent=2) + "\n")
+    return out
+
+
+def strip_machine_paths(path: str | Path) -> list[Path]:
+    """Remove the paths of the machine that wrote a checkpoint: ``_name_or_path`` in every component
+    config, and absolute paths in ``contactflow.json`` / ``train_config.json`` (replaced by their
+    last component, e.g. ``/work/demo/sim_train`` -> ``sim_train``). Returns the files changed."""
+
+    def clean(value, key=None):
+        if isinstance(value, dict):
+            return {k: clean(v, k) for k, v in value.items() if k != "_name_or_path"}
+        if isinstance(value, list):
+            return [clean(v) for v in value]
+        if isinstance(value, str) and key in PATH_FIELDS and Path(value).is_absolute():
+            return Path(value).name
+        return value
+
+    path = Path(path)
+    changed = []
+    for f in sorted([*path.glob("*/config.json"), *path.glob("*/scheduler_config.json"), path / "contactflow.json",
+                     path / "train_config.json"]):
+        if not f.is_file():
+            continue
+        before = json.loads(f.read_text())
+        after = clean(before)
+        if after != before:
+            f.write_text(json.dumps(after, indent=2) + "\n")
+            changed.append(f)
+    return changed
+
+
+def write_model_card(path: str | Path, model: ContactFlowWorldModel, *, title: str, intended_use: str,
+                     training_data: str, recipe: str, results: str, limits: str) -> Path:
+    """``README.md``: what the model is for, what it was trained on, how, what was measured and its limits."""
+    preset = model.preset
+    counts = model.parameter_counts()
+    text = f"""# {title}
+
+Contact-flow-conditioned world model (`contactflow`), preset `{preset.name}` ({preset.variant} branch,
+{preset.conditioning} conditioning, {preset.num_frames} frames of {preset.width}x{preset.height} at
+{preset.fps:g} FPS); {counts.backbone:,} backbone + {counts.branch:,} branch parameters.
+
+## Intended use
+
+{intended_use.strip()}
+
+## Load
+
+```python
+import contactflow
+wm = contactflow.load_world_model("{Path(path).name}")   # or the folder's path
+video = wm.imagine(first_frame, flow, camera)            # (T, H, W, 3) uint8
+```
+
+A stock `diffusers.DiffusionPipeline.from_pretrained(folder)` opens the backbone, VAE, text encoder
+and scheduler (`model_index.json`); the contact-flow branch (`branch/`) needs `contactflow`.
+`processor_config.json` is how inputs are resized, cropped and normalized (the same as in training).
+
+## Training data
+
+{training_data.strip()}
+
+## Recipe
+
+{recipe.strip()}
+
+## Results
+
+{results.strip()}
+
+## Limits
+
+{limits.strip()}
+"""
+    out = Path(path) / "README.md"
+    out.write_text(text)
+    return out

@@ -26,6 +26,7 @@ from contactflow.core.errors import FileFormatError, MissingWeightsError, Valida
 from contactflow.core.video import write_video
 from contactflow.core.viz import side_by_side
 from contactflow.model.configuration_contactflow import check_clip_size, get_preset
+from contactflow.model.checkpoint import strip_machine_paths, write_diffusers_index, write_model_card
 from contactflow.model.configuration_train import TrainConfig
 from contactflow.model.dataset import ContactFlowClipDataset, check_latents_vae
 from contactflow.model.validation import filmstrip, validate, validation_dataset
@@ -334,10 +335,42 @@ def train(config: TrainConfig, progress: bool = True) -> dict:
         model.save_pretrained(final, include_backbone=include_backbone and config.lora_rank == 0,
                               extra={"train": {"steps": step, "config": config.to_dict()}})
         dataset.checkpoint_processor().save_pretrained(final)  # the processor travels with the weights
+        _finish_final(final, model, config, dataset, step, last_loss, log_path)
     accelerator.wait_for_everyone()
     accelerator.end_training()
     return {"steps": step, "loss": last_loss, "seconds": time.time() - t_start, "output_dir": str(out),
             "final": str(final), "log": str(log_path), "stopped_early": stopped_early}
+
+
+def _finish_final(final: Path, model, config: TrainConfig, dataset, step: int, loss: float, log_path: Path) -> None:
+    """The diffusers layout (full checkpoints), no machine paths, the recipe and a model card."""
+    (final / "train_config.json").write_text(json.dumps(config.to_dict(), indent=2))
+    if (final / "transformer").is_dir():
+        write_diffusers_index(final, model)
+    strip_machine_paths(final)
+    val = [json.loads(x) for x in log_path.read_text().splitlines() if "val_psnr_masked" in x] \
+        if log_path.is_file() else []
+    results = f"Final training loss {loss:.4f} after {step} steps (masked flow-matching loss, last log window)."
+    if val:
+        v = val[-1]
+        results += (f" Validation at step {v['step']} ({int(v['val_clips'])} held-out windows of "
+                    f"{', '.join(map(str, config.validation_episodes))}, {config.validation_steps} sampler steps): "
+                    f"agent-masked PSNR {v['val_psnr_masked']:.2f} dB, SSIM {v['val_ssim_masked']:.3f}.")
+    d = config.data
+    write_model_card(
+        final, model, title=f"{Path(config.output_dir).name}: contactflow world model ({config.preset})",
+        intended_use="Research: imagining short robot/human manipulation clips from a first frame and a "
+                     "contact flow, on scenes like the training data. Not for deployment or for scenes, cameras "
+                     "or embodiments unlike those below (the processor warns when inputs differ).",
+        training_data=f"`{Path(d.source).name}`: {len(dataset.episode_ids)} episodes, {len(dataset)} windows of "
+                      f"{d.num_frames} frames (stride {d.frame_stride}) at {d.width}x{d.height}; control: "
+                      f"{d.control_source}{' from ' + Path(d.flow_dir).name if d.flow_dir else ' (ground truth)'}.",
+        recipe="`contactflow train train_config.json` (the exact TrainConfig is next to this card; paths are "
+               "reduced to their last component).",
+        results=results,
+        limits="The training loss and the validation rollouts (few steps, few clips, seed 0) are progress "
+               "signals, not the benchmark: score the model with `contactflow benchmark` on held-out data, "
+               "next to the copy-the-first-frame baseline.")
 
 
 def _scalar_config(config: TrainConfig) -> dict:
