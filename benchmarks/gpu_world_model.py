@@ -8,7 +8,12 @@ timed apart with ``--with-vae``). On the CPU, ``--device cpu --tiny`` runs the s
 tiny preset as a smoke test.
 
     python benchmarks/gpu_world_model.py --preset wan22_ti2v_5b --json
+    python benchmarks/gpu_world_model.py --preset all --json      # every real preset, one JSON line each
     python benchmarks/gpu_world_model.py --device cpu --tiny
+
+With ``--preset all`` each preset runs at its true size in turn; one that fails (e.g. out of GPU
+memory) is reported with its error and the others still run. No GPU figures have been measured
+in this repository yet (docs/model.md says so); the CPU smoke test is all that ran here.
 """
 
 from __future__ import annotations
@@ -138,7 +143,7 @@ def measure(preset_name: str, device_name: str, frames: int | None, height: int 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--preset", default="wan22_ti2v_5b")
+    p.add_argument("--preset", default="wan22_ti2v_5b", help="a preset name, or 'all' (every real preset)")
     p.add_argument("--device", default="cuda")
     p.add_argument("--tiny", action="store_true", help="use the tiny preset (CPU smoke test)")
     p.add_argument("--frames", type=int)
@@ -159,16 +164,35 @@ def main(argv=None) -> int:
         return 2
     if args.device == "cpu":
         torch.set_num_threads(1)
-    preset = "tiny" if args.tiny else args.preset
-    dtype = args.dtype or ("fp32" if args.device == "cpu" else "bf16")
-    result = measure(preset, args.device, args.frames, args.height, args.width, dtype,
-                     not args.no_gradient_checkpointing, args.guidance, args.repeats, args.with_vae)
-    if args.json:
-        print(json.dumps(result))
+    from contactflow.model.configuration_contactflow import PRESETS
+
+    if args.tiny:
+        presets = ["tiny"]
+    elif args.preset == "all":
+        presets = [name for name, p in PRESETS.items() if p.hf_repo is not None]
     else:
-        for k, v in result.items():
-            print(f"{k:>24}: {v}")
-    return 0
+        presets = [args.preset]
+    dtype = args.dtype or ("fp32" if args.device == "cpu" else "bf16")
+    failed = 0
+    for preset in presets:
+        try:
+            result = measure(preset, args.device, args.frames, args.height, args.width, dtype,
+                             not args.no_gradient_checkpointing, args.guidance, args.repeats, args.with_vae)
+        except (RuntimeError, MemoryError) as exc:  # e.g. torch.cuda.OutOfMemoryError: report, go on
+            if len(presets) == 1:
+                raise
+            failed += 1
+            result = {"preset": preset, "device": args.device, "dtype": dtype, "error": f"{type(exc).__name__}: "
+                                                                                       f"{str(exc)[:300]}"}
+            if args.device.startswith("cuda"):
+                torch.cuda.empty_cache()
+        if args.json:
+            print(json.dumps(result), flush=True)
+        else:
+            for k, v in result.items():
+                print(f"{k:>24}: {v}")
+            print()
+    return 1 if failed == len(presets) else 0
 
 
 if __name__ == "__main__":
