@@ -42,3 +42,18 @@ def test_benchmark_rejects_a_window_that_does_not_fit(setup, tmp_path):
     root, data = setup
     with pytest.raises(ValidationError, match="start"):
         run_benchmark({"cf": root / "m"}, data, tmp_path / "out", steps=1, start=30, progress=False)
+
+
+@pytest.mark.slow
+def test_the_paper_protocol_draws_clips_with_the_seed_and_records_them(setup, tmp_path):
+    root, data = setup
+    result = run_benchmark({"cf": root / "m"}, data, tmp_path / "out", steps=1, start=None, clips=2, seed=3,
+                           progress=False, videos=0)
+    saved = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert saved["settings"]["clips"] == 2 and saved["settings"]["frame_stride"] == 1
+    assert saved["clip_selection"] == result["clip_selection"] and len(result["clip_selection"]) == 2
+    again = run_benchmark({"cf": root / "m"}, data, tmp_path / "out2", steps=1, start=None, clips=2, seed=3,
+                          progress=False, videos=0)
+    assert again["clip_selection"] == result["clip_selection"]
+    with pytest.raises(ValidationError, match="clips"):
+        run_benchmark({"cf": root / "m"}, data, tmp_path / "out3", steps=1, start=None, clips=10_000, progress=False)

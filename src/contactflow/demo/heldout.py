@@ -22,6 +22,7 @@ from contactflow.model.dataset import (
     silhouette_control,
     vae_fingerprint,
 )
+from contactflow.model.processor_contactflow import frames_to_unit
 
 
 def object_centroid_from_color(frame: np.ndarray, color: np.ndarray, tolerance: float = 60.0,
@@ -108,7 +109,7 @@ def evaluate_demo(models: dict, heldout: str | Path, start: int = 12, num_frames
                 preds[f"{name} [{d}]"] = frames[0]
         preds["copy frame 0"] = np.repeat(gt[:1], num_frames, axis=0)
         if vae_reference:
-            clip = torch.from_numpy(gt.astype(np.float32) / 127.5 - 1.0).permute(3, 0, 1, 2)[None]
+            clip = frames_to_unit(gt).permute(3, 0, 1, 2)[None]
             with torch.no_grad():
                 preds["VAE round trip"] = reference.render(reference.encode_video(clip.to(reference.device)), gt[0])[0]
         valid = ~agent[1:]

@@ -72,6 +72,7 @@ def run_benchmark(models: dict[str, str | Path], dataset: str | Path, out: str |
             raise ValidationError("clips", f"at most {len(indices)} (the candidate windows)", str(clips))
         pick = np.random.default_rng(seed).choice(len(indices), size=clips, replace=False)
         indices = [indices[i] for i in sorted(pick)]
+    requested_clips = clips  # (the name is reused for each model's predictions below)
     selection = [{"episode_id": data.windows[i][0], "start": int(data.windows[i][1]), "frame_stride": frame_stride,
                   "frames": num_frames} for i in indices]
     wanted = list(metrics) if metrics is not None else list(METRICS)
@@ -108,7 +109,7 @@ def run_benchmark(models: dict[str, str | Path], dataset: str | Path, out: str |
     atomic_write_json(out / "results.json", {"settings": {"models": {k: str(v) for k, v in models.items()},
                                                           "dataset": str(dataset), "steps": steps, "seed": seed,
                                                           "start": start, "num_frames": num_frames,
-                                                          "frame_stride": frame_stride, "clips": clips,
+                                                          "frame_stride": frame_stride, "clips": requested_clips,
                                                           "flow_dir": flow_dir}, "clip_selection": selection,
                                               "results": results})
     entries = []

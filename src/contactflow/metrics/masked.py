@@ -19,10 +19,11 @@ Definitions (per frame; a clip's value is the mean over its frames):
 The peak value R (``data_range``) is 255 for uint8 frames; any other dtype needs it explicitly
 (a float frame may be in [0, 1] or [0, 255], and guessing changes the score).
 
-Both run in torch, float64, on the CPU or a CUDA device (``device=``). Pixels outside the valid
-region never enter a sum (``torch.where``, not a multiply), so NaN/inf there cannot poison the
-value; a non-finite value inside the valid region is an error naming the frame. SSIM is computed
-only where it is scored: an interior pixel's 11x11 window never needs padding, and on the CPU the
+SSIM runs in torch, float64, on the CPU or a CUDA device (``device=``); PSNR in torch on CUDA and in
+numpy on the CPU (same arithmetic; numpy makes fewer passes). Pixels outside the valid region never
+enter a sum (``where``, not a multiply), so NaN/inf there cannot poison the value; a non-finite
+value inside the valid region is an error naming the frame. SSIM is computed only where it is
+scored: an interior pixel's 11x11 window never needs padding, and on the CPU the
 separable filter runs over strips of rows that stay in cache.
 """
 
@@ -181,8 +182,20 @@ def psnr_frames(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray | None = Non
     dev = _device(device)
     exact = pred.dtype == np.uint8 and gt.dtype == np.uint8
     mse = np.empty(len(pred), dtype=np.float64)
+    if dev.type == "cpu":  # numpy is ~4x faster than torch here (fewer passes over the frame)
+        for t in range(len(pred)):
+            if exact:  # exact integer arithmetic: int16 differences, int32 squares, float64 sums
+                diff = np.subtract(pred[t], gt[t], dtype=np.int16)
+                sq = np.multiply(diff, diff, dtype=np.int32)
+            else:
+                diff = pred[t].astype(np.float64) - gt[t].astype(np.float64)
+                sq = np.multiply(diff, diff, out=diff)
+            if valid is None:
+                mse[t] = sq.sum(dtype=np.float64) / sq.size
+            else:
+                mse[t] = np.where(valid[t][..., None], sq, 0).sum(dtype=np.float64) / (3 * np.count_nonzero(valid[t]))
     with torch.no_grad():
-        for sl in _chunks(len(pred), dev):
+        for sl in _chunks(len(pred), dev) if dev.type != "cpu" else ():
             p, g = _to_torch(pred[sl], dev), _to_torch(gt[sl], dev)
             if exact:  # exact integer arithmetic: int32 differences, squares and per-pixel sums
                 diff = p.to(torch.int32) - g.to(torch.int32)

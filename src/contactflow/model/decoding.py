@@ -12,6 +12,7 @@ import torch.nn.functional as F
 
 from contactflow.core.errors import ValidationError
 from contactflow.model.configuration_contactflow import DECODE_MODES
+from contactflow.model.processor_contactflow import frames_to_unit, unit_to_uint8
 
 COMPOSITE_GATE = (0.05, 0.15)  # change (fraction of full intensity) where the gate opens / is fully open
 COMPOSITE_GROW = 2  # pixels the gate is grown by (max filter), then smoothed (3x3 mean)
@@ -19,8 +20,7 @@ COMPOSITE_GROW = 2  # pixels the gate is grown by (max filter), then smoothed (3
 
 def frame_tensor(first_frame: np.ndarray) -> torch.Tensor:
     """(H, W, 3) uint8 -> (1, 3, 1, H, W) float32 in [-1, 1]."""
-    frame = torch.from_numpy(np.asarray(first_frame).astype(np.float32) / 127.5 - 1.0)
-    return frame.permute(2, 0, 1)[None, :, None]
+    return frames_to_unit(first_frame).permute(2, 0, 1)[None, :, None]
 
 
 def check_decode_mode(decode: str) -> None:
@@ -96,5 +96,5 @@ def render_modes(model, latents: torch.Tensor, first_frame: np.ndarray, decodes:
             v = (frame + video - static).clamp(-1.0, 1.0)
         else:
             v = composite_with_first_frame(video, static, frame)
-        out[d] = ((v + 1.0) * 127.5).round().clamp(0, 255).to(torch.uint8).permute(0, 2, 3, 4, 1).cpu().numpy()
+        out[d] = unit_to_uint8(v)
     return out

@@ -43,6 +43,22 @@ NORMALIZATIONS = ("uint8_to_unit",)  # x / 127.5 - 1: [0, 255] -> [-1, 1]
 RESIZE_MODES = ("cover_center_crop",)
 
 
+def frames_to_unit(frames: np.ndarray) -> torch.Tensor:
+    """The one normalization: uint8 (..., H, W, 3) -> float32 ``x / 127.5 - 1`` in [-1, 1], same layout."""
+    frames = np.asarray(frames)
+    if frames.dtype != np.uint8 or frames.shape[-1] != 3:
+        raise ValidationError("frames", "uint8 (..., H, W, 3)", f"dtype {frames.dtype} shape {frames.shape}")
+    return torch.from_numpy(np.ascontiguousarray(frames)).float().div_(127.5).sub_(1.0)
+
+
+def unit_to_uint8(video: torch.Tensor) -> np.ndarray:
+    """Its inverse for model outputs: (B, 3, T, H, W) in [-1, 1] -> (B, T, H, W, 3) uint8 (rounded, clamped)."""
+    if video.ndim != 5 or video.shape[1] != 3:
+        raise ValidationError("video", "(B, 3, T, H, W)", f"shape {tuple(video.shape)}")
+    v = ((video.float() + 1.0) * 127.5).round().clamp(0, 255).to(torch.uint8)
+    return v.permute(0, 2, 3, 4, 1).cpu().numpy()
+
+
 def silhouette_control(agent_mask: np.ndarray) -> np.ndarray:
     """(T, H, W) bool actor mask -> (T, 7, H, W) float32 control video: the mask in ``w``."""
     control = np.zeros((agent_mask.shape[0], 7, *agent_mask.shape[1:]), np.float32)
@@ -299,20 +315,14 @@ class ContactFlowProcessor:
     def to_model(self, frames: np.ndarray) -> torch.Tensor:
         """(..., H, W, 3) uint8 -> (..., 3, H, W)-ordered float32 in [-1, 1] as the model expects:
         (T, H, W, 3) -> (3, T, H, W); (H, W, 3) -> (1, 3, 1, H, W) (a first frame)."""
-        frames = np.asarray(frames)
-        if frames.dtype != np.uint8 or frames.shape[-1] != 3:
-            raise ValidationError("frames", "uint8 (..., H, W, 3)", f"dtype {frames.dtype} shape {frames.shape}")
-        x = torch.from_numpy(np.ascontiguousarray(frames)).float().div_(127.5).sub_(1.0)
+        x = frames_to_unit(frames)
         if x.ndim == 3:
             return x.permute(2, 0, 1)[None, :, None].contiguous()
         if x.ndim == 4:
             return x.permute(3, 0, 1, 2).contiguous()
-        raise ValidationError("frames", "(H, W, 3) or (T, H, W, 3)", f"shape {tuple(frames.shape)}")
+        raise ValidationError("frames", "(H, W, 3) or (T, H, W, 3)", f"shape {tuple(x.shape)}")
 
     @staticmethod
     def to_uint8(video: torch.Tensor) -> np.ndarray:
         """(B, 3, T, H, W) in [-1, 1] -> (B, T, H, W, 3) uint8 (rounded, clamped)."""
-        if video.ndim != 5 or video.shape[1] != 3:
-            raise ValidationError("video", "(B, 3, T, H, W)", f"shape {tuple(video.shape)}")
-        v = ((video.float() + 1.0) * 127.5).round().clamp(0, 255).to(torch.uint8)
-        return v.permute(0, 2, 3, 4, 1).cpu().numpy()
+        return unit_to_uint8(video)

@@ -12,6 +12,7 @@ from contactflow.core.errors import ValidationError
 from contactflow.core.flow import ContactFlow
 from contactflow.core.raster import rasterize
 from contactflow.model import flow_matching as fm
+from contactflow.model.decoding import frame_tensor
 
 
 def control_video(contact_flow, height: int, width: int, camera=None, splat_radius: int = 0) -> torch.Tensor:
@@ -20,6 +21,13 @@ def control_video(contact_flow, height: int, width: int, camera=None, splat_radi
     videos = []
     for i, f in enumerate(flows):
         if isinstance(f, ContactFlow):
+            cam = camera if camera is not None else f.camera
+            if cam is not None and abs(cam.width * height - cam.height * width) > 0.01 * cam.height * width:
+                # rasterizing would stretch the camera to the frame; training crops (the processor)
+                raise ValidationError(f"contact_flow[{i}].camera", f"a camera with the frame's aspect ratio "
+                                      f"({width}x{height}); give raw inputs to WorldModel.imagine "
+                                      "(contactflow.load_world_model), whose processor crops as training did",
+                                      f"a {cam.width}x{cam.height} camera")
             v = rasterize(f, height, width, camera=camera, splat_radius=splat_radius).video
         else:
             v = f.detach().cpu().numpy() if isinstance(f, torch.Tensor) else np.asarray(f, np.float32)
@@ -58,7 +66,7 @@ def sample_latents(model, first_frame: np.ndarray, control: torch.Tensor, prompt
     K, _, T = control.shape[:3]
     H, W = first_frame.shape[:2]
     device = model.device
-    frame = torch.from_numpy(first_frame.astype(np.float32) / 127.5 - 1.0).permute(2, 0, 1)[None, :, None].to(device)
+    frame = frame_tensor(first_frame).to(device)
     cond1 = model.first_frame_latents(frame, T)
     cond = {k: v.expand(K, *v.shape[1:]) for k, v in cond1.items()}
     text = model.encode_prompt([prompt or ""]).expand(K, -1, -1)

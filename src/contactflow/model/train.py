@@ -25,8 +25,8 @@ from tqdm import tqdm
 from contactflow.core.errors import FileFormatError, MissingWeightsError, ValidationError, require
 from contactflow.core.video import write_video
 from contactflow.core.viz import side_by_side
-from contactflow.model.configuration_contactflow import check_clip_size, get_preset
 from contactflow.model.checkpoint import strip_machine_paths, write_diffusers_index, write_model_card
+from contactflow.model.configuration_contactflow import check_clip_size, get_preset
 from contactflow.model.configuration_train import TrainConfig
 from contactflow.model.dataset import ContactFlowClipDataset, check_latents_vae
 from contactflow.model.validation import filmstrip, validate, validation_dataset

@@ -24,6 +24,7 @@ from tqdm import tqdm
 
 from contactflow.core.errors import ValidationError
 from contactflow.data.lerobot import LeRobotDataset
+from contactflow.model.processor_contactflow import frames_to_unit
 
 
 def load_clips(source: str, camera: str | None = None, max_episodes: int | None = None,
@@ -96,7 +97,7 @@ def train_autoencoder(vae, clips: np.ndarray, steps: int = 600, batch_size: int 
         y = rng.integers(0, H - crop + 1, batch_size)
         x = rng.integers(0, W - crop + 1, batch_size)
         batch = np.stack([clips[i, a:a + frames, b:b + crop, c:c + crop] for i, a, b, c in zip(idx, t, y, x)])
-        video = torch.from_numpy(batch).float().div(127.5).sub(1.0).permute(0, 4, 1, 2, 3)
+        video = frames_to_unit(batch).permute(0, 4, 1, 2, 3)
         weight = torch.ones(())
         if regions is not None:
             codes = np.stack([regions[i, a:a + frames, b:b + crop, c:c + crop] for i, a, b, c in zip(idx, t, y, x)])
@@ -138,7 +139,7 @@ def set_latent_stats(vae, clips: np.ndarray, frames: int = 17, max_clips: int = 
     """Measure per-channel latent mean/std on full-size clips and store them in ``vae.config``."""
     z = []
     for clip in clips[:max_clips]:
-        video = torch.from_numpy(clip[:frames]).float().div(127.5).sub(1.0).permute(3, 0, 1, 2)[None]
+        video = frames_to_unit(clip[:frames]).permute(3, 0, 1, 2)[None]
         z.append(vae.encode(video).latent_dist.mode())
     z = torch.cat(z, 0).transpose(0, 1).flatten(1)
     vae.register_to_config(latents_mean=z.mean(1).tolist(), latents_std=z.std(1).clamp_min(1e-3).tolist())
