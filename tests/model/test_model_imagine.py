@@ -120,3 +120,11 @@ def test_render_modes_decodes_once_and_matches_render(model):
     for d in modes:
         assert np.array_equal(together[d], model.render(latents, frame, d))  # same as one at a time
     assert not np.array_equal(together["direct"], together["first_frame_composite"])
+
+
+def test_a_camera_of_another_aspect_ratio_is_refused_not_stretched(model):
+    cam = Camera.from_fov(64, 48, 60.0)  # 4:3 camera, square 32x32 frame
+    frames = [np.array([[0.0, 0.0, 1.0, 0.01, 0, 0, 0.9]], np.float32)] * T
+    flow = ContactFlow.from_frames(frames, 8.0, camera=cam, coordinate_frame="camera")
+    with pytest.raises(ValidationError, match="aspect ratio"):
+        model.imagine(_frame(), flow, steps=1)

@@ -33,7 +33,7 @@ def register(subparsers) -> None:
 def run(args) -> int:
     model = args.model
     if model != "simulator":
-        model = load_world_model(model).model
+        model = load_world_model(model)
     config = replace(demo_sim_config(), embodiment=args.embodiment)
     seeds = [HELDOUT_SEED_BASE + 500_000 + args.seed + i for i in range(args.scenes)]
     result = measure_verifier(model, config, seeds, steps=args.steps, progress=not args.no_progress)

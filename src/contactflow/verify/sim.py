@@ -24,6 +24,7 @@ from contactflow.backends import OracleDetector3D
 from contactflow.core.flow import ContactFlow
 from contactflow.data.embodiments import get_embodiment
 from contactflow.extract.anticipate import anticipate_contact_flow
+from contactflow.model.predictor import ImagineSettings, WorldModel
 from contactflow.sim.runner import planned_trajectory, simulate_episode
 from contactflow.verify.judges import ColorTrackJudge, JudgeContext
 from contactflow.verify.loop import (
@@ -105,10 +106,22 @@ def sim_anticipator(scene: SimScene):
 
 
 class ModelImaginer:
-    """Imagine whole plans with a world model trained on clips of ``clip_frames`` frames."""
+    """Imagine whole plans with a world model trained on clips of ``clip_frames`` frames.
+
+    ``model`` is a :class:`~contactflow.model.predictor.WorldModel` (``load_world_model``: its
+    processor cuts each first frame and camera as training did, and sets ``clip_frames``) or a bare
+    ``ContactFlowWorldModel`` (frames must already be at model resolution).
+    """
 
     def __init__(self, model, clip_frames: int = 17, steps: int = 20):
+        if isinstance(model, WorldModel):
+            clip_frames = model.num_frames
         self.model, self.clip_frames, self.steps = model, clip_frames, steps
+
+    def _imagine(self, frame0, clip, seed):
+        if isinstance(self.model, WorldModel):
+            return self.model.imagine(frame0, clip, clip.camera, ImagineSettings(steps=self.steps, seed=seed))
+        return self.model.imagine(frame0, clip, steps=self.steps, seed=seed)
 
     def imagine_batch(self, first_frame, flows, prompt, seed) -> list[np.ndarray]:
         T = flows[0].num_frames
@@ -121,7 +134,7 @@ class ModelImaginer:
             for k, (clip, frame0) in enumerate(zip(clips, firsts)):
                 # candidates share the first frame only in the first clip; later clips start from
                 # each candidate's own imagined frame
-                video = self.model.imagine(frame0, clip, steps=self.steps, seed=seed + start)
+                video = self._imagine(frame0, clip, seed + start)
                 videos[k].extend(video[1:])
         return [np.stack(v) for v in videos]
 
@@ -148,8 +161,8 @@ def measure_verifier(model, config, seeds, judge=None, steps: int = 20, clip_fra
                      progress: bool = True) -> dict:
     """Run the loop on each scene, and execute every candidate to score the judge against reality.
 
-    ``model`` is a ContactFlowWorldModel, or ``"simulator"`` for the :class:`SimulatorImaginer`
-    upper bound.
+    ``model`` is a WorldModel (``load_world_model``) or a ContactFlowWorldModel, or ``"simulator"``
+    for the :class:`SimulatorImaginer` upper bound.
     """
     judge = judge or ColorTrackJudge()
     imaginer = SimulatorImaginer(config) if model == "simulator" else ModelImaginer(model, clip_frames, steps)
