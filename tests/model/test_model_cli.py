@@ -57,7 +57,7 @@ def test_imagine_from_an_episode_by_demo_name_then_evaluate_with_one_more_comman
                "--metrics", "psnr,ssim", "--out", str(tmp_path / "report.json"), "--json"])
     assert rc == 0
     report = json.loads((tmp_path / "report.json").read_text())
-    assert report["masked"] and 5 < report["mean"]["psnr"] < 100 and report["clips"][clip]["num_frames"] == 9
+    assert report["masked"] and 5 < report["mean"]["psnr"] < 100 and report["clips"][clip]["num_frames"] == 8
 
 
 def test_evaluate_resizes_the_ground_truth_to_the_prediction_only_when_asked(synthetic_dataset, tmp_path, capsys):

@@ -8,7 +8,8 @@ camera are resized and cropped by the model's processor exactly as in training; 
 training inputs (resolution, camera, embodiment) get a warning.
 
 From an episode it also writes ``pred/<clip>.mp4``, ``gt/<clip>.mp4`` (the real clip at model
-resolution) and ``masks/<clip>.agentmask.npz`` (its agent masks), so that ``contactflow evaluate
+resolution) and ``masks/<clip>.agentmask.npz`` (its agent masks), frames 1..T-1 (frame 0 is the
+given one), so that ``contactflow evaluate
 --pred OUT/pred --gt OUT/gt --masks OUT/masks`` scores it.
 """
 
@@ -135,13 +136,15 @@ def run(args) -> int:
         for sub in ("pred", "gt", "masks"):
             (out / sub).mkdir(exist_ok=True)
         clip = args.clip_name or f"episode_{episode.episode_id}_start{args.start}"
-        write_video(out / "pred" / f"{clip}.mp4", video, fps)
-        write_video(out / "gt" / f"{clip}.mp4", real, fps)
+        # frames 1..T-1: frame 0 is the given frame (the paper's protocol scores the imagined ones)
+        write_video(out / "pred" / f"{clip}.mp4", video[1:], fps)
+        write_video(out / "gt" / f"{clip}.mp4", real[1:], fps)
         if agent_src is not None:
-            atomic_write_bytes(out / "masks" / f"{clip}.agentmask.npz", encode_agent_masks(w["agent_mask"]))
+            atomic_write_bytes(out / "masks" / f"{clip}.agentmask.npz", encode_agent_masks(w["agent_mask"][1:]))
         tiles.append(overlay(real, flow, mode="flow", camera=cam))
         labels.append("real + contact flow")
-        summary.update({"pred": str(out / "pred" / f"{clip}.mp4"), "gt": str(out / "gt" / f"{clip}.mp4"),
+        summary.update({"scored_frames": f"1..{num_frames - 1}", "pred": str(out / "pred" / f"{clip}.mp4"),
+                        "gt": str(out / "gt" / f"{clip}.mp4"),
                         "masks": str(out / "masks" / f"{clip}.agentmask.npz") if agent_src is not None else None,
                         "evaluate": f"contactflow evaluate --pred {out / 'pred'} --gt {out / 'gt'}"
                                     + (f" --masks {out / 'masks'}" if agent_src is not None else "")})

@@ -48,7 +48,8 @@ def frames_to_unit(frames: np.ndarray) -> torch.Tensor:
     frames = np.asarray(frames)
     if frames.dtype != np.uint8 or frames.shape[-1] != 3:
         raise ValidationError("frames", "uint8 (..., H, W, 3)", f"dtype {frames.dtype} shape {frames.shape}")
-    return torch.from_numpy(np.ascontiguousarray(frames)).float().div_(127.5).sub_(1.0)
+    frames = np.require(frames, requirements=("C", "W"))  # read-only frames (video readers) are copied
+    return torch.from_numpy(frames).float().div_(127.5).sub_(1.0)
 
 
 def unit_to_uint8(video: torch.Tensor) -> np.ndarray:
