@@ -10,6 +10,8 @@ from contactflow.core.camera import Camera
 from contactflow.core.flow import ContactFlow
 from contactflow.core.io import save_flow
 from contactflow.core.video import read_video, write_video
+from contactflow.data.episode import CameraStream, Episode
+from contactflow.data.lerobot import write_dataset
 
 
 @pytest.fixture
@@ -74,9 +76,7 @@ def test_info_on_a_foreign_file_or_plain_folder_is_an_error(tmp_path, capsys):
 
 @pytest.fixture
 def dataset(tmp_path):
-    """A two-episode LeRobot dataset written by the data package (skipped where it is missing)."""
-    lerobot = pytest.importorskip("contactflow.data.lerobot")
-    from contactflow.data.episode import CameraStream, Episode
+    """A two-episode LeRobot dataset written by the data package."""
 
     cam = Camera.from_fov(32, 24, 60.0)
     T = 5
@@ -88,7 +88,7 @@ def dataset(tmp_path):
         episodes.append(Episode(f"ep_{i}", 10.0, "push the cube", {"exterior": CameraStream("exterior", cam, rgb)},
                                 ground_truth={"contact_points": gt}, timestamps=np.arange(T) / 10.0))
     root = tmp_path / "ds"
-    lerobot.write_dataset(root, episodes, fps=10.0)
+    write_dataset(root, episodes, fps=10.0)
     return root
 
 

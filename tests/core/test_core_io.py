@@ -176,13 +176,25 @@ def test_randomly_corrupted_files_raise_only_project_errors(flow):
     data = encode_flow(flow)
     rng = np.random.default_rng(5)
     header_len = int.from_bytes(data[:8], "little") + 8
+    raised = {"truncated": 0, "header": 0}
+    tried = {"truncated": 0, "header": 0}
     for _ in range(400):
         b = bytearray(data)
+        kind = "header"
         for _ in range(rng.integers(1, 4)):  # mostly in the header, where parsing can go wrong
             b[rng.integers(0, header_len if rng.random() < 0.8 else len(b))] = rng.integers(0, 256)
         if rng.random() < 0.2:
-            b = b[: rng.integers(0, len(b))]
+            b, kind = b[: rng.integers(0, len(b))], "truncated"
+        tried[kind] += 1
         try:
-            decode_flow(bytes(b), "corrupt.cflow.safetensors")
-        except ContactFlowError:
-            pass
+            decoded = decode_flow(bytes(b), "corrupt.cflow.safetensors")
+        except ContactFlowError as exc:
+            raised[kind] += 1
+            assert "corrupt.cflow.safetensors" in str(exc)  # the message names the file
+            continue
+        # what still decodes is a valid flow: it round-trips through the writer unchanged
+        again = decode_flow(encode_flow(decoded))
+        assert again.num_frames == decoded.num_frames and np.array_equal(again.points, decoded.points)
+    assert raised["truncated"] == tried["truncated"] > 0  # a cut file never decodes
+    # most header damage is caught (measured 94%; the rest falls on bytes no field uses)
+    assert raised["header"] > 0.8 * tried["header"]

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+import trimesh
 
 from contactflow.backends import (
     Box3D,
@@ -135,7 +136,6 @@ def test_oracle_uses_the_dataset_mesh_only_where_it_covers_the_segmented_object(
                                                                                 offset, source):
     import dataclasses
 
-    trimesh = pytest.importorskip("trimesh")
     mesh = trimesh.creation.box(extents=(0.04, 0.04, 0.04))
     mesh.apply_translation((offset, 0, 0))  # a mesh that is not in the frame of the poses
     path = tmp_path / f"cube_{offset}.obj"

@@ -1,16 +1,16 @@
 """URDF/SDF forward kinematics and the z-buffer rasterizer."""
 
 import numpy as np
+import pybullet
+import pybullet_data
 import pytest
+import trimesh
 
 from contactflow.core.camera import Camera
 from contactflow.core.errors import FileFormatError, ValidationError
 from contactflow.core.transforms import pose_from_pos_quat
 from contactflow.geometry.description import decimate_by_clustering, load_robot_model, sdf_to_urdf
 from contactflow.geometry.zbuffer import render_depth_ids
-
-pybullet = pytest.importorskip("pybullet")
-import pybullet_data  # noqa: E402
 
 
 @pytest.mark.parametrize("description", ["franka_panda/panda.urdf", "kuka_iiwa/kuka_with_gripper2.sdf"])
@@ -101,7 +101,6 @@ def test_triangles_behind_the_camera_are_not_drawn():
 
 
 def test_vertex_clustering_keeps_the_shape_of_a_dense_sphere():
-    trimesh = pytest.importorskip("trimesh")
     m = trimesh.creation.icosphere(subdivisions=5, radius=0.1)
     v, f = decimate_by_clustering(np.asarray(m.vertices), np.asarray(m.faces), 0.01)
     assert len(f) < len(m.faces) / 5

@@ -13,9 +13,13 @@ from contactflow.extract.score import score_flow
 def test_oracle_extraction_matches_the_ground_truth_patch(handmade_episode):
     res = extract_robot_episode(handmade_episode)
     s = score_flow(res.flow, handmade_episode.ground_truth["contact_patch"])
-    assert s["f1_at_1cm"] >= 0.9
-    assert abs(s["onset_frame_error"]) <= 1 and abs(s["release_frame_error"]) <= 1
-    assert s["displacement_error_mm"] < 1.0
+    # exact masks and calibration: no ground-truth contact point is missed, and the few extra points
+    # are the finger pads' neighbours within contact_distance
+    assert s["recall_at_1cm"] >= 0.99 and s["precision_at_1cm"] >= 0.85
+    # contact_distance lets a closing finger count one frame before it touches and one after it
+    # opens, never later or earlier: the extracted interval covers the true one, one frame wider at most
+    assert s["onset_frame_error"] in (-1, 0) and s["release_frame_error"] in (0, 1)
+    assert s["displacement_error_mm"] < 0.01  # carried points move exactly with the oracle object pose
     assert res.flow.coordinate_frame == "camera" and res.flow.agents == ("gripper/left_finger", "gripper/right_finger")
     assert set(np.unique(res.flow.agent_ids)) == {0, 1}
 
@@ -46,7 +50,8 @@ def test_displacements_point_to_the_next_frame_positions(handmade_episode):
 def test_outputs_and_qc_record_say_what_ran(handmade_episode):
     res = extract_robot_episode(handmade_episode)
     qc = res.qc
-    assert qc["status"] == "done" and qc["noun_extractor"] in ("builtin",) or qc["noun_extractor"].startswith("spacy")
+    assert qc["status"] == "done"
+    assert qc["noun_extractor"] == "builtin" or qc["noun_extractor"].startswith("spacy")
     assert qc["interacting_object"]["label"] == "cube" and "cube" in qc["nouns"]
     assert qc["robot_mask"]["checked"] and qc["robot_mask"]["iou_mean"] > 0.9
     assert set(qc["finger_roles"][str(qc["first_contact_frame"])]) == {"front", "back"}
@@ -59,8 +64,12 @@ def test_geometric_backends_run_without_the_dataset_masks(handmade_episode):
     ep = handmade_episode
     res = extract_robot_episode(ep, backends=RobotBackends.preset("geometric", ep))
     s = score_flow(res.flow, ep.ground_truth["contact_patch"])
+    oracle = score_flow(extract_robot_episode(ep).flow, ep.ground_truth["contact_patch"])
     assert res.qc["backends"]["detector"] == "geometric" and not res.qc["robot_mask"]["checked"]
-    assert s["recall_at_1cm"] > 0.8 and s["precision_at_1cm"] > 0.5
+    # without the dataset's masks the object is a fitted box: the true contact is still found
+    # (recall near the oracle's), at the price of extra points (precision at least half the oracle's)
+    assert s["recall_at_1cm"] >= oracle["recall_at_1cm"] - 0.1
+    assert s["precision_at_1cm"] >= 0.5 * oracle["precision_at_1cm"]
 
 
 def test_misaligned_render_is_recovered_by_the_image_search(make_episode):

@@ -131,7 +131,6 @@ def test_kill_9_mid_run_then_resume_finishes_without_corrupt_outputs(handmade_da
 
 @pytest.mark.slow
 def test_ray_tasks_on_a_local_ray_with_two_cpus(handmade_dataset, tmp_path, monkeypatch):
-    pytest.importorskip("ray")
     # Ray workers import the backends factory by module name: let them find tests/extract
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")]))
     out = tmp_path / "out"

@@ -2,10 +2,12 @@
 
 import numpy as np
 import pytest
+import torch
 
 from contactflow.core.camera import Camera
 from contactflow.core.errors import ValidationError
 from contactflow.core.flow import ContactFlow
+from contactflow.model.decoding import composite_with_first_frame
 from contactflow.model.world_model import ContactFlowWorldModel
 
 T, H, W = 9, 32, 32
@@ -33,13 +35,49 @@ def test_imagine_returns_uint8_video_of_the_clip_shape_and_repeats_for_a_seed(mo
     assert np.array_equal(a, b)
 
 
-def test_candidate_flows_share_the_scene_and_give_one_video_each(model):
-    out = model.imagine(_frame(), [_flow(), _flow(0.05)], steps=2, seed=1, guidance=2.0)
+def _with_random_branch(seed=0):
+    """A tiny model whose branch is random (a fresh one is zero-initialized: control has no effect yet)."""
+    m = ContactFlowWorldModel.from_preset("tiny", seed=seed)
+    gen = torch.Generator().manual_seed(seed)
+    for p in m.branch.parameters():
+        p.data = torch.randn(p.shape, generator=gen) * 0.05
+    return m
+
+
+@pytest.fixture(scope="module")
+def controlled():
+    return _with_random_branch()
+
+
+def test_the_control_changes_what_is_imagined(controlled, model):
+    frame = _frame(7)
+    dense = np.zeros((T, 7, H, W), np.float32)
+    dense[:, :, 8:24, 8:24] = 1.0
+
+    def latents(m, control, **kw):
+        return m.imagine(frame, control, steps=2, seed=3, return_latents=True, **kw)[:, :, 1:]
+
+    zero = latents(controlled, np.zeros_like(dense))
+    # deterministic sampling: any difference is the control's (a dropped control gives exactly 0)
+    assert (latents(controlled, dense) - zero).abs().max() > 1e-3
+    assert (latents(controlled, _flow()) - latents(controlled, _flow(0.05))).abs().max() > 1e-4
+    # control_scale 0 drops the branch: the backbone alone, whatever the control
+    assert torch.equal(latents(controlled, dense, control_scale=0.0), latents(controlled, _flow(), control_scale=0.0))
+    # a fresh model's zero-initialized branch leaves the backbone's prediction unchanged
+    assert torch.equal(latents(model, dense), latents(model, np.zeros_like(dense)))
+
+
+def test_each_candidate_of_a_batch_is_imagined_under_its_own_flow(controlled):
+    frame = _frame(8)
+    out = controlled.imagine(frame, [_flow(), _flow(0.05)], steps=2, seed=1, guidance=2.0)
     assert out.shape == (2, T, H, W, 3)
-    single = model.imagine(_frame(), _flow(), steps=2, seed=1, guidance=2.0)
-    # the first candidate of a batch draws the same noise slice as a batch of one? no: the noise is
-    # drawn for the whole batch; what must hold is that each candidate is a valid video
-    assert single.shape == (T, H, W, 3)
+    # candidate 0 draws the first slice of the batch's noise, which is the noise of a batch of one
+    single = controlled.imagine(frame, _flow(), steps=2, seed=1, guidance=2.0)
+    assert np.abs(out[0].astype(int) - single.astype(int)).max() <= 1
+    pair = controlled.imagine(frame, [_flow(), _flow(0.05)], steps=2, seed=1, guidance=2.0, return_latents=True)
+    lone = controlled.imagine(frame, _flow(0.05), steps=2, seed=1, guidance=2.0, return_latents=True)
+    assert (pair[1] - pair[0])[:, 1:].abs().max() > 1e-4  # the second candidate follows its own flow ...
+    assert not torch.allclose(pair[1], lone[0])  # ... under the second slice of the batch's noise
 
 
 def test_imagine_refuses_frame_counts_sizes_and_mismatched_controls(model):
@@ -62,8 +100,6 @@ def test_first_frame_residual_decoding_returns_the_real_first_frame_and_bad_mode
 
 
 def test_first_frame_residual_decoding_reproduces_a_static_scene_exactly(model):
-    import torch
-
     frame = _frame(4)
     static = torch.from_numpy(frame.astype(np.float32) / 127.5 - 1.0).permute(2, 0, 1)[None, :, None]
     latents = model.encode_video(static.expand(1, -1, T, -1, -1).contiguous())
@@ -75,8 +111,6 @@ def test_first_frame_residual_decoding_reproduces_a_static_scene_exactly(model):
 
 
 def test_first_frame_composite_keeps_the_real_frame_where_nothing_moves(model):
-    import torch
-
     frame = _frame(5)
     static = torch.from_numpy(frame.astype(np.float32) / 127.5 - 1.0).permute(2, 0, 1)[None, :, None]
     latents = model.encode_video(static.expand(1, -1, T, -1, -1).contiguous())
@@ -87,11 +121,6 @@ def test_first_frame_composite_keeps_the_real_frame_where_nothing_moves(model):
 
 
 def test_composite_takes_the_prediction_where_it_changes_and_grows_the_gate():
-    import torch
-
-    from contactflow.core.errors import ValidationError
-    from contactflow.model.decoding import composite_with_first_frame
-
     frame = torch.full((1, 3, 1, 16, 16), -0.5)
     static = torch.full((1, 3, 5, 16, 16), -0.45)  # the VAE's own (imperfect) rendering of "nothing moved"
     video = static.clone().repeat(2, 1, 1, 1, 1)
@@ -110,13 +139,24 @@ def test_composite_takes_the_prediction_where_it_changes_and_grows_the_gate():
         composite_with_first_frame(video, static, frame, gate=(0.2, 0.1))
 
 
-def test_render_modes_decodes_once_and_matches_render(model):
+def test_render_modes_decodes_once_and_each_mode_is_its_definition(model, monkeypatch):
     frame = _frame(6)
     latents = model.imagine(frame, _flow(), steps=2, seed=1, return_latents=True)
     modes = ("direct", "first_frame_residual", "first_frame_composite")
     static = model.static_reference(frame, T)
+    decoded = model.decode_latents(latents)  # (1, 3, T, H, W) in [-1, 1]
+    calls = []
+    real = model.decode_latents
+    monkeypatch.setattr(model, "decode_latents", lambda z: calls.append(1) or real(z))
     together = model.render_modes(latents, frame, modes, static)
-    assert set(together) == set(modes)
-    for d in modes:
-        assert np.array_equal(together[d], model.render(latents, frame, d))  # same as one at a time
+    assert len(calls) == 1  # the latents are decoded once for all modes (the static reference was passed)
+
+    def to_uint8(v):
+        return ((v + 1.0) * 127.5).round().clamp(0, 255).to(torch.uint8).permute(0, 2, 3, 4, 1).numpy()
+
+    first = torch.from_numpy(frame.astype(np.float32) / 127.5 - 1.0).permute(2, 0, 1)[None, :, None]
+    assert np.array_equal(together["direct"], to_uint8(decoded))
+    assert np.array_equal(together["first_frame_residual"], to_uint8((first + decoded - static).clamp(-1, 1)))
+    assert np.array_equal(together["first_frame_composite"],
+                          to_uint8(composite_with_first_frame(decoded, static, first)))
     assert not np.array_equal(together["direct"], together["first_frame_composite"])

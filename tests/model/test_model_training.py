@@ -54,7 +54,6 @@ def test_resume_from_a_step_checkpoint_is_bit_exact(synthetic_dataset, tmp_path)
 
 
 def test_lora_trains_adapter_weights_and_keeps_the_base_backbone(synthetic_dataset, tmp_path):
-    pytest.importorskip("peft")
     train(_config(synthetic_dataset, tmp_path / "lora", lora_rank=4), progress=False)
     saved = _state(tmp_path / "lora" / "checkpoint-2" / "trainable.safetensors")
     lora = [k for k in saved if "lora_" in k]

@@ -6,6 +6,7 @@ Every number the tests check is chosen here so that it can be recomputed by hand
 import json
 from pathlib import Path
 
+import h5py
 import numpy as np
 import pytest
 
@@ -33,7 +34,6 @@ def solid_frames(n, h, w, color):
 def write_droid_episode(root: Path, *, drop=None, extra=None, joints_len=T, video_frames=T, stereo=True,
                         with_intrinsics=True, success_dir=True):
     """A raw DROID episode folder; returns (folder, config kwargs)."""
-    h5py = pytest.importorskip("h5py")
     folder = root / "lab" / ("success" if success_dir else "failure") / "2023-07-18" / "Tue_Jul_18_14:04:48_2023"
     (folder / "recordings" / "MP4").mkdir(parents=True)
     meta = {"uuid": UUID, "current_task": "put the marker in the cup", "success": success_dir,
@@ -157,7 +157,6 @@ MODEL_XML = """<mujoco model="base"><worldbody>
 
 def write_libero(path: Path, *, drop=None, gripper_len=LIBERO_T, convention="opengl"):
     """A LIBERO-layout HDF5 with 2 demos of 4 frames of 16x16 images."""
-    h5py = pytest.importorskip("h5py")
     with h5py.File(path, "w") as f:
         data = f.create_group("data")
         data.attrs["problem_info"] = json.dumps({"problem_name": "libero_tabletop_manipulation",

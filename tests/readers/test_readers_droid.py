@@ -16,8 +16,6 @@ from contactflow.data.readers.droid import (
     read_droid_episode,
 )
 
-pytest.importorskip("h5py")
-
 
 def load(tmp_path, fx, **kwargs):
     config_kw = kwargs.pop("config", {})

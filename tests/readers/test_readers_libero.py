@@ -12,8 +12,6 @@ from contactflow.data.readers.libero import (
     read_calibration,
 )
 
-pytest.importorskip("h5py")
-
 DOWN = [[1, 0, 0, 0], [0, -1, 0, 0], [0, 0, -1, 2.0], [0, 0, 0, 1]]  # 2 m up, looking down
 
 

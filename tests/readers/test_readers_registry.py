@@ -9,7 +9,6 @@ from contactflow.data.readers.droid import DroidConfig, DroidLeRobotDataset, Dro
 from contactflow.data.readers.libero import CALIBRATION_FORMAT, LiberoDataset
 from contactflow.data.readers.registry import detect_format, open_dataset
 
-pytest.importorskip("h5py")
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
 
 

@@ -2,8 +2,6 @@
 
 import pytest
 
-pytest.importorskip("pybullet")
-
 
 def _tiny_config(**kw):
     from contactflow.sim import SimConfig

@@ -5,6 +5,7 @@ import pytest
 
 from contactflow.core.errors import ValidationError
 from contactflow.data.embodiments import EMBODIMENTS, get_embodiment
+from contactflow.extract.robot.kinematics import episode_kinematics
 
 
 @pytest.mark.parametrize("name", ["panda", "kuka_wsg50"])
@@ -48,7 +49,6 @@ def test_unknown_embodiment_lists_the_known_ones():
 def test_recorded_base_and_joints_reproduce_the_tcp_through_the_description(panda_clean, kuka_clean):
     """T_world_base (the base's link frame) + forward kinematics of the description file gives the
     recorded ee_pose: what extraction relies on."""
-    kinematics = pytest.importorskip("contactflow.extract.robot.kinematics")
     for ep in (panda_clean, kuka_clean):
-        k = kinematics.episode_kinematics(ep.robot)
+        k = episode_kinematics(ep.robot)
         np.testing.assert_allclose(k.tcp, ep.robot.ee_pose, atol=1e-5)

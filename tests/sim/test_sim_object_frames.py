@@ -3,8 +3,6 @@
 import numpy as np
 import pytest
 
-pytest.importorskip("pybullet")
-
 
 @pytest.mark.parametrize("obj", ["toys/prism", "duck"])
 def test_the_posed_mesh_file_lies_on_the_segmented_depth_points(obj):

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import logging
 import sys
 
 from contactflow import __version__
@@ -21,6 +22,8 @@ def build_parser(verb: str | None = None) -> argparse.ArgumentParser:
         description="Contact Flow: embodiment-agnostic action conditioning of video world models.",
     )
     parser.add_argument("--version", action="version", version=f"contactflow {__version__}")
+    parser.add_argument("-v", "--verbose", action="count", default=0,
+                        help="log the library's progress notes (-v: info, -vv: debug; default: warnings only)")
     sub = parser.add_subparsers(dest="verb", metavar="VERB")
     for name, summary in VERBS.items():
         if verb is None or name == verb:
@@ -40,6 +43,35 @@ def build_parser(verb: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+def configure_logging(verbosity: int) -> None:
+    """Send the ``contactflow`` logger to stderr: warnings, ``-v`` info, ``-vv`` debug.
+
+    Library code logs (``logging.getLogger(__name__)``); commands print their results.
+    """
+    root = logging.getLogger("contactflow")
+    level = logging.WARNING if verbosity <= 0 else logging.INFO if verbosity == 1 else logging.DEBUG
+    root.setLevel(level)
+    if not any(isinstance(h, _StderrHandler) for h in root.handlers):
+        handler = _StderrHandler()
+        handler.setFormatter(logging.Formatter("contactflow: %(levelname)s: %(name)s: %(message)s"))
+        root.addHandler(handler)
+
+
+class _StderrHandler(logging.StreamHandler):
+    """A stream handler writing to whatever ``sys.stderr`` is at the time of the record."""
+
+    def __init__(self):
+        super().__init__()
+
+    @property
+    def stream(self):
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, value):  # logging.StreamHandler.__init__ assigns it; the property wins
+        pass
+
+
 def _chosen_verb(argv: list[str]) -> str | None:
     """The verb named in ``argv`` (the first argument that is not an option), if it is one."""
     first = next((a for a in argv if not a.startswith("-")), None)
@@ -55,6 +87,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"contactflow {verb}: error: {exc}", file=sys.stderr)
         return 2
     args = parser.parse_args(argv)
+    configure_logging(args.verbose)
     if not getattr(args, "func", None):
         parser.print_help()
         return 0

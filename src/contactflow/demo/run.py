@@ -9,6 +9,7 @@ measure embodiment transfer (the paper's central claim) in simulation.
 
 from __future__ import annotations
 
+import logging
 import shutil
 import time
 from dataclasses import replace
@@ -31,6 +32,8 @@ from contactflow.model.checkpoint import checkpoint_control_source
 from contactflow.model.world_model import ContactFlowWorldModel
 from contactflow.report.html import ClipEntry, SimpleTable, write_report
 from contactflow.sim.runner import simulate_episode
+
+logger = logging.getLogger(__name__)
 
 MARKER = ".contactflow-demo"
 MODELS_DIR = Path(__file__).resolve().parent.parent / "assets" / "models"
@@ -138,6 +141,7 @@ def run_demo(config: DemoConfig) -> dict:
         ext_w, ext_h = config.extraction_size
         ext_data = simulate_heldout(config, emb, ext_w, ext_h, out / "data" / f"{emb}_{ext_w}")
         timings[f"simulate_{emb}_s"] = time.perf_counter() - t0
+        logger.info("%s: simulated in %.0f s", emb, timings[f"simulate_{emb}_s"])
 
         t0 = time.perf_counter()
         summary = run_extraction(ExtractJob(dataset=str(ext_data), out=str(out / "extraction" / emb), score=True),
@@ -145,6 +149,7 @@ def run_demo(config: DemoConfig) -> dict:
         extraction[emb] = {**summary.get("score", {}).get(emb, {}), "status": summary["status"],
                            "not_done": summary["not_done"]}
         timings[f"extract_{emb}_s"] = time.perf_counter() - t0
+        logger.info("%s: extracted in %.0f s", emb, timings[f"extract_{emb}_s"])
 
         t0 = time.perf_counter()
         result = evaluate_demo(models, model_data, start=window["start"], num_frames=window["num_frames"],
@@ -155,6 +160,7 @@ def run_demo(config: DemoConfig) -> dict:
         result.pop("videos", None)
         rollouts[emb] = result
         timings[f"imagine_evaluate_{emb}_s"] = time.perf_counter() - t0
+        logger.info("%s: imagined and scored in %.0f s", emb, timings[f"imagine_evaluate_{emb}_s"])
 
     train_emb = config.embodiments[0]
     tables = [extraction_table(extraction),

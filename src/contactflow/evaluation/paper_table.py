@@ -11,6 +11,7 @@ table (markdown + JSON), per-model results, and an HTML report with side-by-side
 from __future__ import annotations
 
 import json
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +26,8 @@ from contactflow.model.checkpoint import checkpoint_control_source
 from contactflow.model.dataset import ClipDataConfig, ContactFlowClipDataset, silhouette_control
 from contactflow.model.world_model import ContactFlowWorldModel
 from contactflow.report.html import ClipEntry, write_report
+
+logger = logging.getLogger(__name__)
 
 BASELINE = "copy frame 0"
 
@@ -66,6 +69,8 @@ def run_benchmark(models: dict[str, str | Path], dataset: str | Path, out: str |
     extractors, missing = load_extractors(wanted, weights_root)
     if metrics is None:
         wanted = [m for m in wanted if m not in missing]
+        for m, why in missing.items():
+            logger.warning("metric %s skipped: %s", m, why)
     elif missing:
         raise ValidationError("metrics", "metrics whose weights are present",
                               "; ".join(f"{m}: {why}" for m, why in missing.items()))

@@ -14,6 +14,7 @@ process that died) is retried by the next resume.
 
 from __future__ import annotations
 
+import logging
 import multiprocessing
 import time
 import traceback
@@ -32,6 +33,8 @@ from contactflow.data.lerobot import LeRobotDataset
 from contactflow.extract.robot import EpisodeSkipped, RobotBackends, extract_robot_episode
 from contactflow.extract.robot.output import write_outputs
 from contactflow.extract.score import aggregate_scores, score_flow
+
+logger = logging.getLogger(__name__)
 
 MANIFEST = "manifest.jsonl"
 FINAL_STATUSES = ("done", "skipped", "rejected")
@@ -102,6 +105,7 @@ def extract_one(job: ExtractJob, index: int) -> dict:
         rec.update(status="failed", reason=type(exc).__name__, detail=str(exc)[:500],
                    traceback=traceback.format_exc(limit=5)[-2000:])
         rec.setdefault("id", f"index-{index}")
+        logger.warning("episode %s failed: %s: %s", rec["id"], type(exc).__name__, exc)
     rec["seconds"] = time.perf_counter() - t0
     return rec
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 import functools
 import io
 import os
+import re
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
@@ -317,6 +318,18 @@ def decimate_by_clustering(vertices: np.ndarray, faces: np.ndarray, cell: float)
     return merged, f
 
 
+_XML_VERSION_0 = re.compile(rb"""^(\s*<\?xml[^>]*?version\s*=\s*["'])0\.0(["'])""")
+
+
+def _xml_1_0(text: bytes) -> bytes:
+    """``text`` with an XML declaration of version "0.0" (pybullet_data's URDFs) declared "1.0".
+
+    lxml rejects version 0.0; yourdfpy then logs the parser error ("Unsupported version '0.0'")
+    and parses again another way, a message a user cannot act on. Same content, one parse.
+    """
+    return _XML_VERSION_0.sub(rb"\g<1>1.0\g<2>", text, count=1)
+
+
 @functools.lru_cache(maxsize=16)
 def load_robot_model(path: str, mesh_source: str = "visual", decimate_cell: float = 0.003) -> RobotModel:
     """Load a URDF (or SDF) with its meshes; cached per process.
@@ -338,7 +351,8 @@ def load_robot_model(path: str, mesh_source: str = "visual", decimate_cell: floa
         if p.suffix.lower() == ".sdf":
             urdf = yourdfpy.URDF.load(io.StringIO(sdf_to_urdf(p)), build_scene_graph=False, load_meshes=False)
         else:
-            urdf = yourdfpy.URDF.load(str(p), build_scene_graph=False, load_meshes=False)
+            urdf = yourdfpy.URDF.load(io.BytesIO(_xml_1_0(p.read_bytes())), build_scene_graph=False,
+                                      load_meshes=False, mesh_dir=str(p.parent))
     except FileFormatError:
         raise
     except Exception as exc:  # yourdfpy raises lxml/its own errors

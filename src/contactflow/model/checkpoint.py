@@ -9,24 +9,28 @@ from pathlib import Path
 
 import torch
 
-from contactflow.core.errors import ValidationError
-from contactflow.model.world_model import ContactFlowWorldModel
+from contactflow.core.errors import FileFormatError, ValidationError
+from contactflow.model.world_model import MANIFEST, ContactFlowWorldModel
 
 
 def checkpoint_control_source(path: Path) -> str:
-    """The control a checkpoint was trained with (default contact flow).
+    """The control a checkpoint was trained with.
 
     Read from the ``train_config.json`` next to a packaged model, else from the training record
-    that ``contactflow train`` stores in a ``final/`` directory's ``contactflow.json``.
+    that ``contactflow train`` stores in a ``final/`` directory's ``contactflow.json``; a model
+    saved without a training record (``from_preset``, a fresh branch) has the contact-flow branch.
+
+    Raises:
+        FileFormatError: ``path`` is not a checkpoint folder (neither file is there).
     """
     cfg = Path(path) / "train_config.json"
-    meta = Path(path) / "contactflow.json"
+    meta = Path(path) / MANIFEST
     if cfg.is_file():
         data = json.loads(cfg.read_text()).get("data", {})
     elif meta.is_file():
         data = json.loads(meta.read_text()).get("train", {}).get("config", {}).get("data", {})
     else:
-        data = {}
+        raise FileFormatError(path, f"not a contactflow checkpoint (no train_config.json or {MANIFEST})")
     return data.get("control_source", "contact_flow")
 
 

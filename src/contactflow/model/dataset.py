@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import logging
 from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,6 +38,8 @@ from contactflow.core.io import load_flow
 from contactflow.core.raster import rasterize
 from contactflow.data.lerobot import LeRobotDataset
 from contactflow.model.configuration_contactflow import check_clip_frames
+
+logger = logging.getLogger(__name__)
 
 CONTROL_SOURCES = ("contact_flow", "robot_silhouette")
 
@@ -313,12 +316,15 @@ def precompute_latents(model, dataset: ContactFlowClipDataset, out_dir: str | Pa
             raise FileFormatError(path, "this folder holds latents for other data settings, windows or another VAE: "
                                         "use another folder or delete it")
     if done.is_file() and all(n.is_file() for n in names):
+        logger.info("%s: latents of all %d windows are up to date; reused", out, len(names))
         return out
     atomic_write_bytes(partial, json.dumps(expected).encode())
     saved_latents_dir = dataset._latents
     dataset._latents = None
     try:
         todo = [i for i, n in enumerate(names) if not n.is_file()]
+        if len(todo) < len(names):
+            logger.info("%s: resuming, %d of %d windows already encoded", out, len(names) - len(todo), len(names))
         for i in tqdm(todo, desc="encode latents", disable=not progress):
             item = dataset[i]
             cond = model.condition_latents(item["video"][None].to(model.device))

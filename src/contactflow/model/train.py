@@ -11,6 +11,7 @@ dropout) comes from the restored global RNG.
 from __future__ import annotations
 
 import json
+import logging
 import math
 import random
 import shutil
@@ -27,6 +28,8 @@ from contactflow.model.configuration_contactflow import check_clip_size, get_pre
 from contactflow.model.configuration_train import TrainConfig
 from contactflow.model.dataset import ContactFlowClipDataset, check_latents_vae
 from contactflow.model.world_model import ContactFlowWorldModel
+
+logger = logging.getLogger(__name__)
 
 LOG_NAME = "train_log.jsonl"
 
@@ -252,6 +255,7 @@ def train(config: TrainConfig, progress: bool = True) -> dict:
     resume = find_resume(config)
     if resume is not None:
         step = load_checkpoint(resume, accelerator, params, optimizer, lr_scheduler)
+        logger.info("resumed from %s at step %d", resume, step)
     if accelerator.is_main_process:
         out.mkdir(parents=True, exist_ok=True)
         (out / "train_config.json").write_text(json.dumps(config.to_dict(), indent=2))
@@ -302,8 +306,11 @@ def train(config: TrainConfig, progress: bool = True) -> dict:
             over_time = config.time_limit_s > 0 and time.time() - t_start > config.time_limit_s
             if config.checkpoint_every and step % config.checkpoint_every == 0 or over_time or step == config.max_steps:
                 save_checkpoint(out / f"checkpoint-{step}", accelerator, params, optimizer, lr_scheduler, step, config)
+                logger.info("step %d: checkpoint %s", step, out / f"checkpoint-{step}")
                 _prune(out, config.keep_checkpoints, accelerator)
             if over_time:
+                logger.warning("time limit %.0f s reached: stopping at step %d of %d", config.time_limit_s, step,
+                               config.max_steps)
                 stopped_early = True
             if step >= config.max_steps or stopped_early:
                 break
