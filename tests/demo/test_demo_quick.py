@@ -37,7 +37,10 @@ def test_quick_demo_report_comes_from_the_run(tmp_path, tiny_models):
         # one row per clip evaluated, one clip per held-out episode
         assert len(a["rollouts"][emb]["per_clip"]) == 1
         assert a["extraction"][emb]["episodes"] == 1
-        assert 0.0 <= a["extraction"][emb]["f1_at_1cm"] <= 1.0
+        # oracle-mask extraction of a clean grasp (README, 10 scenes: F1@1cm 0.98 Panda, 0.92 Kuka;
+        # this one scene at 96x96, seed 0: 0.985 and 0.999); a broken stage drops it far below
+        assert a["extraction"][emb]["f1_at_1cm"] >= 0.8
+        assert a["extraction"][emb]["status"] == {"done": 1}
         # every model is scored once per decoding (default: direct and first-frame composite)
         assert {"contact flow [direct]", "contact flow [first_frame_composite]",
                 "first frame only [first_frame_composite]"} <= set(a["rollouts"][emb]["per_model"])

@@ -311,6 +311,32 @@ def _object(obj: ObjectTrack, stream: CameraStream, cfg, T, seed, segmenter: Seg
     return _Object(obj.name, points, tids, obj.poses, masks, mode)
 
 
+def _hands(episode: Episode, stream, sides: list[str], layers: dict, cfg: HumanExtractionConfig,
+           hand_pose) -> list[_Hand]:
+    """The posed hand meshes: the dataset's MANO fits (``hand_source="dataset"``) or fits to the
+    keypoints ``hand_pose`` estimates (default: the oracle projection of the episode's own hands)."""
+    T = episode.num_frames
+    if cfg.hand_source == "estimate" and hand_pose is None:
+        kps = {}
+        for side in sides:
+            track = episode.hands[side]
+            kps[side] = track.joints if track.mano_pose is None else \
+                mano_from_track(layers[side], track, trans_origin(episode, side))["keypoints"]
+        hand_pose = OracleHandPose(kps, depth=stream.depth,
+                                   hand_confidence={s: episode.hands[s].confidence for s in sides
+                                                    if episode.hands[s].confidence is not None})
+    hands = []
+    for side in sides:
+        lay, track = layers[side], episode.hands[side]
+        if cfg.hand_source == "dataset":
+            verts, qc = _dataset_hand(side, track, lay, episode, cfg)
+            conf = np.ones(T) if track.confidence is None else np.clip(np.asarray(track.confidence, float), 0, 1)
+        else:
+            verts, conf, qc = _estimated_hand(side, lay, stream, hand_pose, cfg, T)
+        hands.append(_Hand(side, lay, verts, conf, lay.model.vertex_fingers(), qc))
+    return hands
+
+
 def extract_human_episode(episode: Episode, config: HumanExtractionConfig | None = None, *,
                           mano: dict | None = None, hand_pose: HandPoseEstimator | None = None,
                           hand_contact: HandContactEstimator | None = None, segmenter: Segmenter2D | None = None,
@@ -345,25 +371,7 @@ def extract_human_episode(episode: Episode, config: HumanExtractionConfig | None
     layers = _mano_layers(sides, mano or {}, cfg, bool(episode.metadata.get("mano_fix_left_shapedirs", False)))
     contact_model = hand_contact or GeometricHandContact(cfg.contact.delta_contact_dist)
 
-    hands: list[_Hand] = []
-    if cfg.hand_source == "estimate" and hand_pose is None:
-        kps = {}
-        for side in sides:
-            track = episode.hands[side]
-            kps[side] = track.joints if track.mano_pose is None else \
-                mano_from_track(layers[side], track, trans_origin(episode, side))["keypoints"]
-        hand_pose = OracleHandPose(kps, depth=stream.depth,
-                                   hand_confidence={s: episode.hands[s].confidence for s in sides
-                                                    if episode.hands[s].confidence is not None})
-    for side in sides:
-        lay, track = layers[side], episode.hands[side]
-        if cfg.hand_source == "dataset":
-            verts, qc = _dataset_hand(side, track, lay, episode, cfg)
-            conf = np.ones(T) if track.confidence is None else np.clip(np.asarray(track.confidence, float), 0, 1)
-        else:
-            verts, conf, qc = _estimated_hand(side, lay, stream, hand_pose, cfg, T)
-        hands.append(_Hand(side, lay, verts, conf, lay.model.vertex_fingers(), qc))
-
+    hands = _hands(episode, stream, sides, layers, cfg, hand_pose)
     objects = [_object(episode.objects[n], stream, cfg, T, seed + k, segmenter) for k, n in enumerate(names)]
 
     agents = tuple(f"hand/{h.side}/{f}" for h in hands for f in FINGERS)
