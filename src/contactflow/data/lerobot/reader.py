@@ -163,9 +163,11 @@ class LeRobotDataset:
         if not path.exists() and not int(self.info.get("total_episodes", 0) or 0):
             return {}
         table = read_parquet(path)
-        if "task_index" not in table.column_names or "task" not in table.column_names:
-            raise FileFormatError(path, f"expected columns task_index and task, found {table.column_names}")
-        return dict(zip(table.column("task_index").to_pylist(), table.column("task").to_pylist()))
+        task = "task" if "task" in table.column_names else _pandas_index_column(table)
+        if "task_index" not in table.column_names or task is None:
+            raise FileFormatError(path, "expected column task_index and the task strings as column 'task' or as the "
+                                        f"pandas index, found columns {table.column_names}")
+        return dict(zip(table.column("task_index").to_pylist(), (str(t) for t in table.column(task).to_pylist())))
 
     def _read_tasks_v2(self) -> dict[int, str]:
         return {int(r["task_index"]): str(r["task"]) for r in self._read_jsonl(self.root / LEGACY_TASKS_PATH,
@@ -427,3 +429,25 @@ class LeRobotDataset:
 
     def __repr__(self) -> str:
         return f"LeRobotDataset({str(self.root)!r}, version={self.version}, episodes={len(self)}, fps={self.fps:g})"
+
+
+def _pandas_index_column(table) -> str | None:
+    """The stored column holding a pandas DataFrame's (single, string) index, or None.
+
+    lerobot writes ``meta/tasks.parquet`` with ``DataFrame.to_parquet``, the tasks being the
+    index: a named index is stored as that column (``task``), an unnamed one as
+    ``__index_level_0__``; the schema's ``pandas`` metadata names it under ``index_columns``.
+    """
+    import pyarrow as pa
+
+    meta = (table.schema.metadata or {}).get(b"pandas")
+    names = []
+    if meta:
+        try:
+            names = [c for c in json.loads(meta).get("index_columns", []) if isinstance(c, str)]
+        except (ValueError, AttributeError):
+            names = []
+    names = names or [c for c in table.column_names if c.startswith("__index_level_")]
+    names = [c for c in names if c in table.column_names and pa.types.is_string(table.schema.field(c).type)
+             or c in table.column_names and pa.types.is_large_string(table.schema.field(c).type)]
+    return names[0] if len(names) == 1 else None

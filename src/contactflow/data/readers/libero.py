@@ -21,8 +21,12 @@ Conventions undone here (see docs/readers.md):
 - Gripper: robosuite's Panda fingers ``finger_joint1`` in [0, 0.04] m and ``finger_joint2`` in
   [-0.04, 0] m (robosuite ``panda_gripper.xml``); width = q1 - q2 in [0, PANDA_OPEN_WIDTH] and
   ``gripper_state = 1 - width / PANDA_OPEN_WIDTH`` (0 open .. 1 closed).
-- ``ee_pose`` = world pose of robosuite's ``grip_site`` (the TCP between the fingers) from
-  ``ee_states``; the robot base pose comes from the ``robot0_base`` body of ``model_file``.
+- ``ee_pose`` = world pose of robosuite's ``grip_site`` (the TCP between the fingers). ``ee_states``
+  holds the grip site's position but the orientation of the ``robot0_right_hand`` body
+  (robosuite 1.4's ``eef_quat`` sensor reads ``get_body_xquat(eef_name)``), 90 degrees about z
+  from the grip site (measured on robosuite 1.4.1, tests/fixtures/upstream/robosuite): the
+  reader turns it by ``RIGHT_HAND_TO_GRIP_SITE``. The robot base pose comes from the
+  ``robot0_base`` body of ``model_file``.
 - LIBERO stores no calibration. A user-supplied calibration JSON (``read_calibration``) gives K
   and ``T_world_cam`` (static) or ``T_ee_cam`` (wrist) per camera, as robosuite's
   ``camera_utils`` computes them; without one the cameras get a nominal pinhole and
@@ -59,6 +63,11 @@ EMBODIMENT = "panda"
 """Franka Panda (robosuite's model has the same kinematics as the registered ``panda``)."""
 
 PANDA_JOINT_NAMES = tuple(f"panda_joint{i}" for i in range(1, 8))
+
+RIGHT_HAND_TO_GRIP_SITE = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+"""Rotation of robosuite's Panda ``gripper0_grip_site`` in the ``robot0_right_hand`` body frame
+(-90 degrees about z), measured in robosuite 1.4.1 (``libero/measurements.json`` of the upstream
+fixture: ``T_body_site``); ``ee_states``' axis-angle is the body's orientation."""
 CALIBRATION_FORMAT = "contactflow.libero_calibration"
 CALIBRATION_VERSION = 1
 _DEMO = re.compile(r"^demo_(\d+)$")
@@ -279,6 +288,7 @@ class LiberoDataset:
         else:
             ee = np.concatenate([read("obs/ee_pos", (None, 3), T), read("obs/ee_ori", (None, 3), T)], axis=1)
         ee_pose = np.stack([pose_from_axis_angle(p[:3], p[3:]) for p in ee]) if T else np.zeros((0, 4, 4))
+        ee_pose[:, :3, :3] = ee_pose[:, :3, :3] @ RIGHT_HAND_TO_GRIP_SITE  # right_hand body -> grip_site axes
         model_xml = grp.attrs.get("model_file")
         model_xml = model_xml.decode() if isinstance(model_xml, bytes) else model_xml
         T_world_base = base_pose_from_mjcf(model_xml) if isinstance(model_xml, str) else None
