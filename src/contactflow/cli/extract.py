@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from contactflow.cli.dataset_args import add_dataset_arguments, options_from_args
+
 from contactflow.cli.verbs import VERBS
 from contactflow.extract.robot import RobotExtractionConfig
 from contactflow.extract.runner import ExtractJob, run_extraction
@@ -13,9 +15,10 @@ from contactflow.extract.runner import ExtractJob, run_extraction
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "extract", help=VERBS["extract"],
-        description="Run the robot contact-flow pipeline (paper Sec. 3.3.2) on every episode of a LeRobot "
-                    "dataset with our sidecars. Resumable: rerun with --resume after an interruption.")
-    p.add_argument("--dataset", required=True, help="LeRobot dataset folder")
+        description="Run the robot contact-flow pipeline (paper Sec. 3.3.2) on every episode of a dataset "
+                    "(LeRobot with our sidecars, DROID, LIBERO: docs/readers.md). Resumable: rerun with --resume after an interruption.")
+    p.add_argument("--dataset", required=True, help="dataset: LeRobot folder, DROID raw folder, LIBERO .hdf5 "
+                                                    "(docs/readers.md)")
     p.add_argument("--out", required=True, help="output folder (flows/, masks/, qc/, manifest.jsonl)")
     p.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
     p.add_argument("--ray-address", default=None,
@@ -29,12 +32,13 @@ def register(subparsers) -> None:
     p.add_argument("--camera", default=None, help="camera name (default: the first static camera)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_dataset_arguments(p)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     job = ExtractJob(args.dataset, args.out, args.backends, RobotExtractionConfig(camera=args.camera),
-                     args.score, args.nouns)
+                     args.score, args.nouns, options_from_args(args))
     summary = run_extraction(job, workers=args.workers, ray_address=args.ray_address, resume=args.resume,
                              progress=not args.no_progress).to_dict()
     if args.json:

@@ -1,9 +1,11 @@
 """`contactflow imagine`: imagine the clip that follows a first frame under a contact flow.
 
-The first frame is an image file or an episode of a LeRobot dataset (``--first-frame DATASET
+The first frame is an image file or an episode of a dataset (LeRobot, DROID, LIBERO) (``--first-frame DATASET
 --episode ID``; then the flow defaults to the episode's ground-truth contact patch and the real
 clip is shown beside the imagined one). Writes ``imagined.mp4`` and ``side_by_side.mp4`` (the
-imagination, the same with the contact-flow overlay, and the real clip when known).
+imagination, the same with the contact-flow overlay, and the real clip when known); with a dataset
+episode also ``pred/<clip>.mp4`` and ``gt/<clip>.mp4`` (imagined and real, same size) for
+``contactflow evaluate --pred OUT/pred --gt OUT/gt``.
 """
 
 from __future__ import annotations
@@ -15,12 +17,12 @@ import numpy as np
 import torch
 from PIL import Image
 
+from contactflow.cli.dataset_args import add_dataset_arguments, is_dataset_path, open_from_args
 from contactflow.cli.verbs import VERBS
 from contactflow.core.errors import ValidationError
 from contactflow.core.io import load_flow
 from contactflow.core.video import write_video
 from contactflow.core.viz import overlay, side_by_side
-from contactflow.data.lerobot import LeRobotDataset
 from contactflow.model.configuration_contactflow import DECODE_MODES, PRESETS
 from contactflow.model.dataset import resize_crop_rgb, resize_plan
 from contactflow.model.world_model import ContactFlowWorldModel
@@ -34,7 +36,8 @@ def register(subparsers) -> None:
                         "preset name (random weights; tiny presets only)")
     p.add_argument("--preset", help="preset of a plain Wan diffusers directory")
     p.add_argument("--base", help="Wan directory for a branch-only checkpoint")
-    p.add_argument("--first-frame", required=True, help="image file (png/jpg) or LeRobot dataset directory")
+    p.add_argument("--first-frame", required=True,
+                   help="image file (png/jpg) or a dataset (LeRobot, DROID, LIBERO: docs/readers.md)")
     p.add_argument("--episode", help="episode id or index when --first-frame is a dataset")
     p.add_argument("--camera", help="camera name (default: the first static camera)")
     p.add_argument("--start", type=int, default=0, help="first frame index in the episode / flow")
@@ -49,6 +52,7 @@ def register(subparsers) -> None:
                    help="how latents become frames (see ContactFlowWorldModel.imagine; default direct)")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--json", action="store_true")
+    add_dataset_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -71,8 +75,8 @@ def run(args) -> int:
     num_frames = args.frames or preset.num_frames
     real = None
     src = Path(args.first_frame)
-    if src.is_dir():
-        ds = LeRobotDataset(src)
+    if is_dataset_path(src):
+        ds = open_from_args(src, args)
         episode = ds.load_episode(int(args.episode) if (args.episode or "0").isdigit() else args.episode)
         stream = episode.camera_stream(args.camera)
         camera, first_src = stream.camera, np.asarray(stream.rgb[args.start])
@@ -110,7 +114,14 @@ def run(args) -> int:
         tiles.append(overlay(real, flow, mode="flow", camera=cam))
         labels.append("real + contact flow")
     write_video(out / "side_by_side.mp4", side_by_side(*tiles, labels=labels), fps)
-    summary = {"imagined": str(out / "imagined.mp4"), "side_by_side": str(out / "side_by_side.mp4"),
+    scored = {}
+    if real is not None:  # pred/ and gt/ clips of the same name: `contactflow evaluate --pred out/pred --gt out/gt`
+        clip = "".join(c if c.isalnum() or c in "-_" else "_" for c in f"{episode.episode_id}_{args.start:06d}")
+        for sub, frames in (("pred", video), ("gt", real)):
+            (out / sub).mkdir(exist_ok=True)
+            write_video(out / sub / f"{clip}.mp4", frames, fps)
+        scored = {"pred": str(out / "pred"), "gt": str(out / "gt"), "clip": clip}
+    summary = {"imagined": str(out / "imagined.mp4"), "side_by_side": str(out / "side_by_side.mp4"), **scored,
                "frames": int(video.shape[0]), "height": H, "width": W, "preset": preset.name,
                "steps": args.steps, "guidance": args.guidance, "seed": args.seed, "decode": args.decode}
     (out / "imagine.json").write_text(json.dumps(summary, indent=2))

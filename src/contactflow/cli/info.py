@@ -7,6 +7,7 @@ import importlib
 import json
 from pathlib import Path
 
+from contactflow.cli.dataset_args import add_dataset_arguments, is_dataset_path, open_from_args
 from contactflow.cli.verbs import VERBS
 from contactflow.core.errors import ContactFlowError, FileFormatError
 from contactflow.core.io import load_flow
@@ -18,10 +19,11 @@ def register(subparsers) -> None:
         description="Summarize a contact flow file (.cflow.safetensors), a LeRobot dataset folder, "
                     "or one episode of it (--episode).",
     )
-    p.add_argument("path", type=Path, help="a .cflow.safetensors file or a LeRobot dataset folder")
+    p.add_argument("path", type=Path, help="a .cflow.safetensors file or a dataset (LeRobot, DROID, LIBERO)")
     p.add_argument("--episode", default=None,
                    help="for a dataset: summarize this episode (index or episode id) instead of the dataset")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    add_dataset_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -53,17 +55,18 @@ def _lerobot_dataset_class(path: Path):
     return module.LeRobotDataset
 
 
-def dataset_summary(path: Path, episode: str | None) -> dict:
-    """JSON-serializable summary of a LeRobot dataset folder or one of its episodes."""
-    if not (path / "meta" / "info.json").is_file():
-        raise FileFormatError(path, "not a LeRobot dataset folder (no meta/info.json)")
-    dataset = _lerobot_dataset_class(path)(path)
+def dataset_summary(path: Path, episode: str | None, args: argparse.Namespace | None = None) -> dict:
+    """JSON-serializable summary of a dataset (any format ``open_dataset`` reads) or one of its episodes."""
+    from contactflow.data.readers.registry import detect_format
+
+    dataset = open_from_args(path, args or argparse.Namespace())
     if episode is not None:
         key = int(episode) if str(episode).isdigit() else episode
         ep = dataset.load_episode(key)
         return {"kind": "episode", "path": str(path), **ep.summary()}
     ids = [str(i) for i in dataset.episode_ids]
-    out = {"kind": "dataset", "path": str(path), "episodes": len(dataset), "episode_ids": ids}
+    out = {"kind": "dataset", "path": str(path), "format": detect_format(path), "episodes": len(dataset),
+           "episode_ids": ids}
     if hasattr(dataset, "summary"):
         out.update(dataset.summary())
     return out
@@ -103,8 +106,8 @@ def _print_human(summary: dict) -> None:
 
 def run(args: argparse.Namespace) -> int:
     path: Path = args.path
-    if path.is_dir():
-        summary = dataset_summary(path, args.episode)
+    if is_dataset_path(path):
+        summary = dataset_summary(path, args.episode, args)
     elif path.is_file():
         summary = flow_summary(path)
     else:

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from contactflow.cli.info import _lerobot_dataset_class
+from contactflow.cli.dataset_args import add_dataset_arguments, is_dataset_path, open_from_args
 from contactflow.cli.verbs import VERBS
 from contactflow.core.errors import ValidationError
 from contactflow.core.io import load_flow
@@ -25,7 +25,7 @@ def register(subparsers) -> None:
     p.add_argument("flow_file", type=Path, help="a .cflow.safetensors file")
     p.add_argument("--out", type=Path, required=True, help="output .mp4")
     p.add_argument("--rgb", type=Path, default=None,
-                   help="video, or LeRobot dataset folder (with --episode / --camera), to draw on; its first T "
+                   help="video, or dataset (LeRobot, DROID, LIBERO; with --episode / --camera), to draw on; its first T "
                         "frames are used (default: black frames at the camera size)")
     p.add_argument("--episode", default="0", help="with a dataset --rgb: episode index or id (default 0)")
     p.add_argument("--camera", default=None, help="with a dataset --rgb: camera name (default: the first)")
@@ -37,16 +37,18 @@ def register(subparsers) -> None:
     p.add_argument("--gif", action="store_true", help="also write an animated GIF next to --out")
     p.add_argument("--rrd", type=Path, default=None, help="also export the 3D points to this rerun .rrd")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    add_dataset_arguments(p)
     p.set_defaults(func=run)
 
 
-def _episode_frames(root: Path, episode: str, camera: str | None) -> np.ndarray:
-    dataset = _lerobot_dataset_class(root)(root)
+def _episode_frames(root: Path, episode: str, camera: str | None, args=None) -> np.ndarray:
+    dataset = open_from_args(root, args or argparse.Namespace())
     ep = dataset.load_episode(int(episode) if str(episode).isdigit() else episode)
     return np.asarray(ep.camera_stream(camera).rgb.read_all())
 
 
-def load_background(rgb_path: Path | None, flow, episode: str = "0", camera: str | None = None) -> np.ndarray:
+def load_background(rgb_path: Path | None, flow, episode: str = "0", camera: str | None = None,
+                    args=None) -> np.ndarray:
     """(T, H, W, 3) uint8 frames to draw on: the first T frames of a video, of a dataset episode's
     camera, or black frames at the flow camera's size."""
     T = flow.num_frames
@@ -54,7 +56,7 @@ def load_background(rgb_path: Path | None, flow, episode: str = "0", camera: str
         if flow.camera is None:
             raise ValidationError("camera", "a camera in the flow file to size black frames (or pass --rgb)", "None")
         return np.zeros((T, flow.camera.height, flow.camera.width, 3), np.uint8)
-    frames = _episode_frames(rgb_path, episode, camera) if rgb_path.is_dir() else read_video(rgb_path)
+    frames = _episode_frames(rgb_path, episode, camera, args) if is_dataset_path(rgb_path) else read_video(rgb_path)
     if frames.shape[0] < T:
         raise ValidationError("--rgb", f"a video with at least {T} frames (one per contact flow frame)",
                               f"{frames.shape[0]} frames", rgb_path)
@@ -65,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
     steps = ["load", "draw", "mp4"] + (["gif"] if args.gif else []) + (["rrd"] if args.rrd else [])
     bar = tqdm(total=len(steps), desc="render", unit="step", disable=args.json)
     flow = load_flow(args.flow_file)
-    rgb = load_background(args.rgb, flow, args.episode, args.camera)
+    rgb = load_background(args.rgb, flow, args.episode, args.camera, args)
     bar.update()
     frames = overlay(rgb, flow, mode=args.mode, splat_radius=args.splat_radius, trail_length=args.trail_length)
     bar.update()

@@ -14,6 +14,7 @@ process that died) is retried by the next resume.
 
 from __future__ import annotations
 
+import json
 import logging
 import multiprocessing
 import time
@@ -29,7 +30,7 @@ from tqdm import tqdm
 
 from contactflow.core.atomic import Manifest
 from contactflow.core.errors import ContactFlowError, ValidationError, require
-from contactflow.data.lerobot import LeRobotDataset
+from contactflow.data.readers.registry import open_dataset
 from contactflow.extract.robot import EpisodeSkipped, RobotBackends, extract_robot_episode
 from contactflow.extract.robot.output import write_outputs
 from contactflow.extract.score import aggregate_scores, score_flow
@@ -51,6 +52,8 @@ class ExtractJob:
         config: pipeline parameters (a ``RobotExtractionConfig``), None for the defaults.
         score: score each episode against its ``ground_truth["contact_patch"]``.
         nouns: noun extractor choice (``"auto"``, ``"spacy"``, ``"builtin"``).
+        dataset_options: ``open_dataset`` keyword arguments (``format``, ``calibration``,
+            ``extrinsics``, ``image_transform``; ``data.readers.registry.dataset_options``).
     """
 
     dataset: str
@@ -59,6 +62,7 @@ class ExtractJob:
     config: object = None
     score: bool = False
     nouns: str = "auto"
+    dataset_options: dict = field(default_factory=dict)
 
 
 def extract_one(job: ExtractJob, index: int) -> dict:
@@ -66,7 +70,7 @@ def extract_one(job: ExtractJob, index: int) -> dict:
     t0 = time.perf_counter()
     rec: dict = {"index": int(index)}
     try:
-        ds = _dataset(job.dataset)
+        ds = _dataset(job.dataset, job.dataset_options)
         rec["id"] = ds.episode_ids[index]
         try:
             episode = ds.load_episode(index)
@@ -113,10 +117,11 @@ def extract_one(job: ExtractJob, index: int) -> dict:
 _DATASETS: dict[str, object] = {}
 
 
-def _dataset(root: str):
-    if root not in _DATASETS:
-        _DATASETS[root] = LeRobotDataset(root)
-    return _DATASETS[root]
+def _dataset(root: str, options: dict | None = None):
+    key = json.dumps([root, options or {}], sort_keys=True)
+    if key not in _DATASETS:
+        _DATASETS[key] = open_dataset(root, **(options or {}))
+    return _DATASETS[key]
 
 
 @dataclass
@@ -176,7 +181,7 @@ def run_extraction(job: ExtractJob, workers: int = 1, ray_address: str | None = 
         raise ValidationError("--out", "a new folder, or --resume to continue the run in it",
                               f"{out} already holds a manifest of a previous run")
     out.mkdir(parents=True, exist_ok=True)
-    ds = _dataset(job.dataset)
+    ds = _dataset(job.dataset, job.dataset_options)
     ids = ds.episode_ids
     records = manifest.records()
     finished = {r["id"] for r in records if r.get("status") in FINAL_STATUSES}

@@ -5,7 +5,10 @@ Every reader has ``len(ds)``, ``ds.episode_ids`` and ``ds.load_episode(index_or_
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
+
+import numpy as np
 
 from contactflow.core.errors import FileFormatError, ValidationError
 from contactflow.data.lerobot import LeRobotDataset
@@ -48,21 +51,60 @@ def detect_format(path: str | Path) -> str:
                                 "trajectory.h5 + metadata_<id>.json, or LIBERO .hdf5 files)")
 
 
-def open_dataset(path: str | Path, format: str = "auto", **options):
+IMAGE_TRANSFORMS = {"none": lambda a: a, "vflip": lambda a: a[::-1], "hflip": lambda a: a[:, ::-1],
+                    "rot180": lambda a: a[::-1, ::-1]}
+"""Fixes of a dataset's image orientation applied to every frame (RGB, depth, segmentation)."""
+
+
+def open_dataset(path: str | Path, format: str | None = "auto", *, calibration=None, extrinsics=None,
+                 image_transform: str | None = None, **options):
     """Open the dataset at ``path`` with the reader for its format.
 
     Args:
         path: dataset folder or file.
-        format: one of ``FORMATS``; ``auto`` detects it (``detect_format``).
-        **options: reader options: for DROID ``config=DroidConfig(...)``; for LIBERO
-            ``calibration=`` (path or dict) and ``open_width=``.
+        format: one of ``FORMATS``; ``auto`` (or None) detects it (``detect_format``).
+        calibration: the calibration the format needs from the user: LIBERO's calibration JSON
+            (``libero.read_calibration``), DROID's ``intrinsics.json`` (``DroidConfig.intrinsics_path``).
+            LeRobot datasets take none (ours carry theirs in the sidecars).
+        extrinsics: DROID's ``cam2base_extrinsics.json`` (``DroidConfig.extrinsics_path``).
+        image_transform: one of ``IMAGE_TRANSFORMS`` applied to every frame (e.g. ``"hflip"`` for
+            LIBERO ports rotated by 180 degrees, docs/readers.md); None / ``"none"`` keeps them.
+        **options: further reader options: for DROID ``config=DroidConfig(...)``; for LIBERO
+            ``open_width=``.
 
     Returns:
-        ``LeRobotDataset``, ``DroidLeRobotDataset``, ``DroidRawDataset`` or ``LiberoDataset``.
+        ``LeRobotDataset``, ``DroidLeRobotDataset``, ``DroidRawDataset`` or ``LiberoDataset``
+        (wrapped in ``TransformedDataset`` when ``image_transform`` is given). Every reader has
+        ``len``, ``episode_ids`` and ``load_episode``; ``episode_length(ds, key)`` gives a
+        length without decoding frames.
     """
+    format = format or "auto"
     if format not in FORMATS:
         raise ValidationError("format", f"one of {FORMATS}", repr(format))
+    transform = image_transform or "none"
+    if transform not in IMAGE_TRANSFORMS:
+        raise ValidationError("image_transform", f"one of {sorted(IMAGE_TRANSFORMS)}", repr(image_transform))
     fmt = detect_format(path) if format == "auto" else format
+    ds = _open(path, fmt, calibration, extrinsics, options)
+    return ds if transform == "none" else TransformedDataset(ds, transform)
+
+
+def _open(path, fmt: str, calibration, extrinsics, options: dict):
+    if fmt in ("droid_lerobot", "droid_raw") and (calibration is not None or extrinsics is not None):
+        from contactflow.data.readers.droid import DroidConfig
+
+        config = options.pop("config", None) or DroidConfig()
+        options["config"] = dataclasses.replace(
+            config, intrinsics_path=calibration if calibration is not None else config.intrinsics_path,
+            extrinsics_path=extrinsics if extrinsics is not None else config.extrinsics_path)
+    elif extrinsics is not None:
+        raise ValidationError("extrinsics", f"none for a {fmt} dataset (DROID only)", repr(str(extrinsics)))
+    elif calibration is not None:
+        if fmt != "libero":
+            raise ValidationError("calibration", f"none for a {fmt} dataset (LeRobot datasets carry no "
+                                                 "user calibration; ours have it in the sidecars)",
+                                  repr(str(calibration)))
+        options["calibration"] = calibration
     if fmt in ("lerobot", "contactflow"):
         if options:
             raise ValidationError("options", "none for LeRobot datasets", f"{sorted(options)}")
@@ -72,3 +114,77 @@ def open_dataset(path: str | Path, format: str = "auto", **options):
     if fmt == "droid_raw":
         return DroidRawDataset(path, **options)
     return LiberoDataset(path, **options)
+
+
+class _TransformedFrames:
+    """A FrameSource whose frames are flipped or rotated on access."""
+
+    def __init__(self, source, transform: str):
+        self.source, self.transform, self._f = source, transform, IMAGE_TRANSFORMS[transform]
+
+    def __len__(self) -> int:
+        return len(self.source)
+
+    def __getitem__(self, t: int) -> np.ndarray:
+        return np.ascontiguousarray(self._f(np.asarray(self.source[t])))
+
+    @property
+    def frame_shape(self) -> tuple[int, ...]:
+        shape = tuple(self.source.frame_shape)
+        return shape
+
+    def read_all(self) -> np.ndarray:
+        return np.stack([self[t] for t in range(len(self))]) if len(self) else self.source.read_all()
+
+
+class TransformedDataset:
+    """A reader whose episodes' frames (RGB, depth, segmentation) get one of ``IMAGE_TRANSFORMS``.
+
+    Flips and 180-degree rotations keep the image size, so the camera models are left alone:
+    they describe the transformed (corrected) images. ``episode.metadata["image_transform"]``
+    records what was applied.
+    """
+
+    def __init__(self, dataset, transform: str):
+        self.dataset, self.transform = dataset, transform
+
+    def __getattr__(self, name):
+        return getattr(self.dataset, name)
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __iter__(self):
+        for i in range(len(self)):
+            yield self.load_episode(i)
+
+    def load_episode(self, index_or_id):
+        ep = self.dataset.load_episode(index_or_id)
+        for name, stream in list(ep.cameras.items()):
+            ep.cameras[name] = dataclasses.replace(stream, **{
+                k: _TransformedFrames(getattr(stream, k), self.transform)
+                for k in ("rgb", "depth", "segmentation") if getattr(stream, k) is not None})
+        ep.metadata["image_transform"] = self.transform
+        return ep
+
+    def __repr__(self) -> str:
+        return f"TransformedDataset({self.dataset!r}, {self.transform!r})"
+
+
+def episode_length(dataset, index_or_id) -> int:
+    """Frames of one episode, from the metadata where the reader has it (no frames decoded)."""
+    inner = dataset.dataset if isinstance(dataset, TransformedDataset) else dataset
+    if hasattr(inner, "entry"):
+        return int(inner.entry(index_or_id).length)
+    if hasattr(inner, "episode_length"):
+        return int(inner.episode_length(index_or_id))
+    return int(inner.load_episode(index_or_id).num_frames)
+
+
+def dataset_options(format: str | None = None, calibration=None, extrinsics=None, image_transform=None) -> dict:
+    """The keyword arguments of ``open_dataset`` as a JSON-serializable dict (what configs store)."""
+    out = {"format": format or "auto"}
+    for k, v in (("calibration", calibration), ("extrinsics", extrinsics), ("image_transform", image_transform)):
+        if v is not None:
+            out[k] = str(v)
+    return out

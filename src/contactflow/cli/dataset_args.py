@@ -1,0 +1,37 @@
+"""The dataset flags every command that opens a dataset shares (``open_dataset``'s options)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from contactflow.data.readers.registry import FORMATS, IMAGE_TRANSFORMS, dataset_options, open_dataset
+
+
+def add_dataset_arguments(p: argparse.ArgumentParser) -> None:
+    """``--format``, ``--calibration``, ``--extrinsics``, ``--image-transform`` (docs/readers.md)."""
+    g = p.add_argument_group("dataset reading (docs/readers.md)")
+    g.add_argument("--format", default="auto", choices=FORMATS,
+                   help="dataset format (default: detected from the files)")
+    g.add_argument("--calibration", default=None,
+                   help="LIBERO: calibration JSON; DROID (raw or LeRobot port): intrinsics.json")
+    g.add_argument("--extrinsics", default=None, help="DROID: cam2base_extrinsics.json (replaces the recorded ones)")
+    g.add_argument("--image-transform", default=None, choices=sorted(IMAGE_TRANSFORMS),
+                   help="fix the dataset's image orientation (LIBERO ports rotated 180 degrees: hflip)")
+
+
+def options_from_args(args: argparse.Namespace) -> dict:
+    """The ``open_dataset`` keyword arguments the flags give (JSON-serializable)."""
+    return dataset_options(getattr(args, "format", None), getattr(args, "calibration", None),
+                           getattr(args, "extrinsics", None), getattr(args, "image_transform", None))
+
+
+def open_from_args(path: str | Path, args: argparse.Namespace):
+    """``open_dataset(path, ...)`` with the flags of ``add_dataset_arguments``."""
+    return open_dataset(path, **options_from_args(args))
+
+
+def is_dataset_path(path: str | Path) -> bool:
+    """A dataset folder, or a dataset file (LIBERO ``.hdf5``)."""
+    path = Path(path)
+    return path.is_dir() or (path.is_file() and path.suffix in (".hdf5", ".h5"))
