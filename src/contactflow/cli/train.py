@@ -8,6 +8,7 @@ import json
 
 import torch
 
+from contactflow.cli.dataset_args import add_dataset_arguments, options_from_args
 from contactflow.cli.verbs import VERBS
 from contactflow.core.errors import ValidationError
 from contactflow.model.configuration_train import TrainConfig
@@ -19,8 +20,10 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("train", help=VERBS["train"],
                               description=__doc__)
     p.add_argument("config", help="preset name (tiny, wan22_ti2v_5b, ...) or a YAML/JSON TrainConfig file")
-    p.add_argument("--data", help="LeRobot dataset directory (data.source)")
-    p.add_argument("--flow-dir", help="extraction output with <episode_id>.cflow.safetensors (data.flow_dir)")
+    p.add_argument("--data", help="dataset (LeRobot folder, DROID raw folder, LIBERO .hdf5; data.source)")
+    p.add_argument("--flow-dir", help="extraction output (contactflow extract --out: flows/, masks/; data.flow_dir)")
+    p.add_argument("--no-agent-mask", action="store_true",
+                   help="train without agent masks when the data has neither segmentation nor extraction masks")
     p.add_argument("--weights", help="Wan diffusers directory or contactflow checkpoint to start from")
     p.add_argument("--output", help="output directory (output_dir)")
     p.add_argument("--max-steps", type=int)
@@ -39,6 +42,7 @@ def register(subparsers) -> None:
     p.add_argument("--precompute-latents", metavar="DIR",
                    help="encode all windows with the VAE into DIR, then train with data.latents_dir=DIR")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    add_dataset_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -64,6 +68,11 @@ def build_config(args):
         d["data"]["source"] = args.data
     if args.flow_dir:
         d["data"]["flow_dir"] = args.flow_dir
+    if getattr(args, "no_agent_mask", False):
+        d["data"]["no_agent_mask"] = True
+    options = options_from_args(args)
+    if options != {"format": "auto"}:
+        d["data"]["dataset_options"] = options
     for item in args.set:
         if "=" not in item:
             raise ValidationError("--set", "KEY=VALUE", repr(item))
@@ -75,7 +84,7 @@ def build_config(args):
         target[name] = _value(value)
     config = TrainConfig.from_dict(d)
     if not config.data.source:
-        raise ValidationError("data.source", "a LeRobot dataset directory (--data DIR)", "nothing")
+        raise ValidationError("data.source", "a dataset (--data PATH)", "nothing")
     return dataclasses.replace(config)
 
 

@@ -62,6 +62,36 @@ def build_scheduler(preset: ModelPreset):
     return FlowMatchEulerDiscreteScheduler(num_train_timesteps=fm.NUM_TRAIN_TIMESTEPS, shift=preset.flow_shift)
 
 
+def load_scheduler(folder, preset: ModelPreset):
+    """The sampler a Wan folder ships (``scheduler/scheduler_config.json``), of the class it names.
+
+    The Diffusers Wan repos ship ``UniPCMultistepScheduler`` with ``flow_shift`` and
+    ``use_flow_sigmas``; loading that config into another class (e.g.
+    ``FlowMatchEulerDiscreteScheduler``) silently drops the shift (timesteps 1000, 889, 778 ...
+    instead of the shifted 999, 964, 923 ... at shift 3), which also moves a two-expert model's
+    switch. Without a ``scheduler/`` folder: ``build_scheduler(preset)``.
+    """
+    import json
+    from pathlib import Path
+
+    import diffusers
+
+    from contactflow.core.errors import FileFormatError
+
+    folder = Path(folder)
+    path = folder / "scheduler_config.json"
+    if not folder.is_dir():
+        return build_scheduler(preset)
+    try:
+        name = json.loads(path.read_text()).get("_class_name", "FlowMatchEulerDiscreteScheduler")
+    except (OSError, ValueError) as exc:
+        raise FileFormatError(path, f"not a readable scheduler config: {exc}") from exc
+    cls = getattr(diffusers, str(name), None)
+    if cls is None or not hasattr(cls, "from_pretrained"):
+        raise FileFormatError(path, f"unknown scheduler class {name!r} (diffusers {diffusers.__version__})")
+    return cls.from_pretrained(folder)
+
+
 def check_backbone(preset: ModelPreset, transformer, source) -> None:
     for key in ("in_channels", "num_layers", "num_attention_heads", "attention_head_dim"):
         want = preset.transformer.get(key)

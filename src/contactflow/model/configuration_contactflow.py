@@ -82,7 +82,10 @@ class ModelPreset:
         width: default width in pixels.
         fps: frames per second of training clips.
         max_text_len: text tokens (Wan uses 512).
-        flow_shift: timestep shift of the sampler (Wan: 5.0 at 720p, 3.0 at 480p).
+        flow_shift: timestep shift of the sampler built when a Wan folder ships no ``scheduler/``
+            (Wan's rule: 5.0 at 720p, 3.0 at 480p; the presets run 480x832, so 3.0). A folder's
+            ``scheduler/`` is loaded as the class it names, with its own ``flow_shift``
+            (``building.load_scheduler``).
     """
 
     name: str
@@ -241,9 +244,28 @@ ModelPreset.tiny_vace = ModelPreset.tiny.replace(
 _WAN_14B = dict(patch_size=(1, 2, 2), num_attention_heads=40, attention_head_dim=128, in_channels=16, out_channels=16,
                 text_dim=4096, freq_dim=256, ffn_dim=13824, num_layers=40, cross_attn_norm=True,
                 qk_norm="rms_norm_across_heads", eps=1e-6, rope_max_seq_len=1024)
+# latents_mean / latents_std of the released VAEs' config.json (Wan-AI/Wan2.1-*-Diffusers/vae, the 16-channel
+# Wan2.1 VAE; Wan-AI/Wan2.2-TI2V-5B-Diffusers/vae, the 48-channel Wan2.2 VAE)
+_WAN21_LATENTS_MEAN = [-0.7571, -0.7089, -0.9113, 0.1075, -0.1745, 0.9653, -0.1517, 1.5508,
+                       0.4134, -0.0715, 0.5517, -0.3632, -0.1922, -0.9497, 0.2503, -0.2921]
+_WAN21_LATENTS_STD = [2.8184, 1.4541, 2.3275, 2.6558, 1.2196, 1.7708, 2.6052, 2.0743,
+                      3.2687, 2.1526, 2.8652, 1.5579, 1.6382, 1.1253, 2.8251, 1.9160]
+_WAN22_LATENTS_MEAN = [-0.2289, -0.0052, -0.1323, -0.2339, -0.2799, 0.0174, 0.1838, 0.1557,
+                       -0.1382, 0.0542, 0.2813, 0.0891, 0.1570, -0.0098, 0.0375, -0.1825,
+                       -0.2246, -0.1207, -0.0698, 0.5109, 0.2665, -0.2108, -0.2158, 0.2502,
+                       -0.2055, -0.0322, 0.1109, 0.1567, -0.0729, 0.0899, -0.2799, -0.1230,
+                       -0.0313, -0.1649, 0.0117, 0.0723, -0.2839, -0.2083, -0.0520, 0.3748,
+                       0.0152, 0.1957, 0.1433, -0.2944, 0.3573, -0.0548, -0.1681, -0.0667]
+_WAN22_LATENTS_STD = [0.4765, 1.0364, 0.4514, 1.1677, 0.5313, 0.4990, 0.4818, 0.5013,
+                      0.8158, 1.0344, 0.5894, 1.0901, 0.6885, 0.6165, 0.8454, 0.4978,
+                      0.5759, 0.3523, 0.7135, 0.6804, 0.5833, 1.4146, 0.8986, 0.5659,
+                      0.7069, 0.5338, 0.4889, 0.4917, 0.4069, 0.4999, 0.6866, 0.4093,
+                      0.5709, 0.6065, 0.6415, 0.4944, 0.5726, 1.2042, 0.5458, 1.6887,
+                      0.3971, 1.0600, 0.3943, 0.5537, 0.5444, 0.4089, 0.7468, 0.7744]
 _WAN21_VAE = dict(base_dim=96, z_dim=16, dim_mult=[1, 2, 4, 4], num_res_blocks=2,
                   temperal_downsample=[False, True, True],
-                  scale_factor_spatial=8, scale_factor_temporal=4)
+                  scale_factor_spatial=8, scale_factor_temporal=4, latents_mean=_WAN21_LATENTS_MEAN,
+                  latents_std=_WAN21_LATENTS_STD)
 
 ModelPreset.wan22_ti2v_5b = ModelPreset(
     name="wan22_ti2v_5b", hf_repo="Wan-AI/Wan2.2-TI2V-5B-Diffusers", variant="controlnet", conditioning="ti2v",
@@ -252,23 +274,24 @@ ModelPreset.wan22_ti2v_5b = ModelPreset(
                      qk_norm="rms_norm_across_heads", eps=1e-6, rope_max_seq_len=1024),
     vae=dict(base_dim=160, decoder_base_dim=256, z_dim=48, dim_mult=[1, 2, 4, 4], num_res_blocks=2,
              temperal_downsample=[False, True, True], is_residual=True, in_channels=12, out_channels=12, patch_size=2,
-             scale_factor_spatial=16, scale_factor_temporal=4),
+             scale_factor_spatial=16, scale_factor_temporal=4, latents_mean=_WAN22_LATENTS_MEAN,
+             latents_std=_WAN22_LATENTS_STD),
     text_encoder=None, branch_layers=8, branch_stride=3,
     encoder=EncoderSettings(hidden_dim=256, num_res_blocks=2),
-    num_frames=49, height=480, width=832, fps=8.0, max_text_len=512, flow_shift=5.0,
+    num_frames=49, height=480, width=832, fps=8.0, max_text_len=512, flow_shift=3.0,
 )
 ModelPreset.wan22_i2v_a14b = ModelPreset(
     name="wan22_i2v_a14b", hf_repo="Wan-AI/Wan2.2-I2V-A14B-Diffusers", variant="controlnet", conditioning="i2v",
     transformer=dict(_WAN_14B, in_channels=36), vae=_WAN21_VAE, text_encoder=None,
     two_experts=True, boundary_ratio=0.9, branch_layers=6, branch_stride=4,
     encoder=EncoderSettings(hidden_dim=256, num_res_blocks=2),
-    num_frames=49, height=480, width=832, fps=8.0, max_text_len=512, flow_shift=5.0,
+    num_frames=49, height=480, width=832, fps=8.0, max_text_len=512, flow_shift=3.0,
 )
 ModelPreset.wan21_vace_14b = ModelPreset(
     name="wan21_vace_14b", hf_repo="Wan-AI/Wan2.1-VACE-14B-diffusers", variant="vace", conditioning="vace",
     transformer=dict(_WAN_14B, vace_layers=[0, 5, 10, 15, 20, 25, 30, 35], vace_in_channels=96), vae=_WAN21_VAE,
     text_encoder=None, encoder=EncoderSettings(hidden_dim=256, num_res_blocks=2),
-    num_frames=49, height=480, width=832, fps=8.0, max_text_len=512, flow_shift=5.0,
+    num_frames=49, height=480, width=832, fps=8.0, max_text_len=512, flow_shift=3.0,
 )
 
 PRESETS: dict[str, ModelPreset] = {p.name: p for p in (

@@ -92,7 +92,7 @@ class TrainConfig:
 
     def __post_init__(self):
         if isinstance(self.data, dict):
-            self.data = ClipDataConfig(**self.data)
+            self.data = ClipDataConfig(**{**self.preset_clip(self.preset), **self.data})
         if self.trainable not in TRAINABLE:
             raise ValidationError("trainable", f"one of {TRAINABLE}", repr(self.trainable))
         if self.mixed_precision not in PRECISIONS:
@@ -106,6 +106,19 @@ class TrainConfig:
         for name in ("max_steps", "batch_size", "gradient_accumulation"):
             if int(getattr(self, name)) < 1:
                 raise ValidationError(name, "a positive integer", repr(getattr(self, name)))
+
+    @staticmethod
+    def preset_clip(preset: str) -> dict:
+        """The clip fields a preset fixes unless a config or flag says otherwise: ``num_frames``,
+        ``height``, ``width`` (the preset's true size: 49x480x832 for the Wan presets),
+        ``frame_stride`` None (chosen from the dataset's fps) and ``target_fps`` (the preset's)."""
+        from contactflow.model.configuration_contactflow import PRESETS
+
+        p = PRESETS.get(preset)
+        if p is None:
+            return {}
+        return {"num_frames": p.num_frames, "height": p.height, "width": p.width, "frame_stride": None,
+                "target_fps": p.fps}
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -123,7 +136,7 @@ class TrainConfig:
     def load(cls, path_or_preset: str) -> TrainConfig:
         """A preset name (defaults for that preset) or a YAML / JSON file of this dataclass."""
         if path_or_preset in PRESETS:
-            return cls(preset=path_or_preset)
+            return cls(preset=path_or_preset, data={})
         path = Path(path_or_preset)
         if not path.is_file():
             raise ValidationError("CONFIG", f"a preset name {sorted(PRESETS)} or a YAML/JSON file",

@@ -2,18 +2,20 @@
 
 Sources:
 
-- a LeRobot dataset directory (``contactflow.data.lerobot.LeRobotDataset``) whose episodes carry
-  ground-truth contact (``episode.ground_truth[ground_truth_key]``, world frame: the simulator's
-  ``contact_patch``), or
-- the same dataset plus an extraction output directory ``flow_dir`` holding
-  ``<episode_id>.cflow.safetensors`` (``contactflow.core.io.load_flow``), used instead of the
-  ground truth.
+- a dataset of any format ``open_dataset`` reads (``dataset_options``: format, calibration ...)
+  whose episodes carry ground-truth contact (``episode.ground_truth[ground_truth_key]``, world
+  frame: the simulator's ``contact_patch``), or
+- the same dataset plus an extraction output directory ``flow_dir`` (``contactflow extract
+  --out``: ``flows/<id>.cflow.safetensors``, ``masks/<id>.agentmask.npz``; a flat folder of
+  ``<id>.cflow.safetensors`` works too), used instead of the ground truth.
 
 Every window is resized so that it covers (height, width) and center-cropped, with the camera
 intrinsics updated by ``Camera.resized`` / ``Camera.cropped`` so that the rasterized contact flow
 (``contactflow.core.raster.rasterize``) stays aligned with the pixels. Agent masks come from the
 segmentation (``CameraStream.agent_mask``); a pixel of the output is agent when any source pixel
-under it is.
+under it is. Agent masks come from the dataset's segmentation when it has one, else from the
+extraction's ``masks/<id>.agentmask.npz``; a source with neither is an error unless
+``no_agent_mask`` (then the loss is not masked, stated in the config).
 """
 
 from __future__ import annotations
@@ -36,7 +38,8 @@ from contactflow.core.atomic import atomic_path, atomic_write_bytes
 from contactflow.core.errors import FileFormatError, ValidationError
 from contactflow.core.io import load_flow
 from contactflow.core.raster import rasterize
-from contactflow.data.lerobot import LeRobotDataset
+from contactflow.data.readers.registry import episode_length, open_dataset
+from contactflow.extract.robot.output import load_agent_masks, safe_name
 from contactflow.model.configuration_contactflow import check_clip_frames
 
 logger = logging.getLogger(__name__)
@@ -56,13 +59,14 @@ class ClipDataConfig:
     """Where clips come from and how they are cut.
 
     Attributes:
-        source: LeRobot dataset directory.
+        source: dataset path (LeRobot folder, DROID raw folder, LIBERO .hdf5: ``open_dataset``).
         flow_dir: extraction output with ``<episode_id>.cflow.safetensors``; None = ground truth.
         ground_truth_key: which ``episode.ground_truth`` flow to use when ``flow_dir`` is None.
         camera: camera name; None = the first static camera.
         num_frames: frames per window, 4k + 1 (paper: 49 at 8 FPS).
         frame_stride: take every n-th source frame (e.g. DROID 15 FPS -> ~8 FPS with 2); contact
-            displacements are recomputed over the new step (``ContactFlow.resample``).
+            displacements are recomputed over the new step (``ContactFlow.resample``). None:
+            ``round(dataset fps / target_fps)`` (at least 1), or 1 without ``target_fps``.
         window_stride: source frames between the starts of consecutive windows.
         height: output height, pixels.
         width: output width, pixels.
@@ -74,6 +78,12 @@ class ClipDataConfig:
             rasterized contact flow, the paper's signal) or ``"robot_silhouette"`` (the baseline
             the paper argues against: the actor's rendered mask in the ``w`` channel, every other
             channel zero; embodiment-specific by construction).
+        dataset_options: ``open_dataset`` keyword arguments for ``source`` (``format``,
+            ``calibration``, ``extrinsics``, ``image_transform``); None: detected, none needed.
+        no_agent_mask: train without agent masks when the source has none (no segmentation, no
+            extraction masks); otherwise such a source is an error.
+        target_fps: the clips' frame rate the model expects (its preset's ``fps``), used to choose
+            ``frame_stride`` when that is None.
     """
 
     source: str = ""
@@ -81,7 +91,7 @@ class ClipDataConfig:
     ground_truth_key: str = "contact_patch"
     camera: str | None = None
     num_frames: int = 17
-    frame_stride: int = 1
+    frame_stride: int | None = 1
     window_stride: int = 8
     height: int = 64
     width: int = 64
@@ -90,6 +100,9 @@ class ClipDataConfig:
     cache_windows: bool = True
     latents_dir: str | None = None
     control_source: str = "contact_flow"
+    dataset_options: dict | None = None
+    no_agent_mask: bool = False
+    target_fps: float | None = None
 
     def __post_init__(self):
         if self.control_source not in CONTROL_SOURCES:
@@ -97,8 +110,18 @@ class ClipDataConfig:
         check_clip_frames(self.num_frames, field="data.num_frames")
         for name in ("frame_stride", "window_stride", "height", "width"):
             v = getattr(self, name)
+            if v is None and name == "frame_stride":
+                continue
             if int(v) != v or v < 1:
                 raise ValidationError(f"data.{name}", "a positive integer", repr(v))
+
+
+def dataset_fps(dataset) -> float | None:
+    """The frame rate of a reader's episodes (its ``fps``, else its first episode's)."""
+    fps = getattr(dataset, "fps", None)
+    if fps:
+        return float(fps)
+    return float(dataset.load_episode(0).fps) if len(dataset) else None
 
 
 def resize_plan(src_width: int, src_height: int, width: int, height: int) -> tuple[int, int, int, int]:
@@ -136,8 +159,13 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
     """
 
     def __init__(self, config: ClipDataConfig):
+        self.dataset = open_dataset(config.source, **(config.dataset_options or {}))
+        self.source_fps = dataset_fps(self.dataset)
+        if config.frame_stride is None:
+            stride = 1 if not config.target_fps or not self.source_fps else max(1, round(self.source_fps /
+                                                                                         config.target_fps))
+            config = dataclasses.replace(config, frame_stride=stride)
         self.config = config
-        self.dataset = LeRobotDataset(config.source)
         ids = self.dataset.episode_ids
         ids = list(ids() if callable(ids) else ids)
         if config.episodes is not None:
@@ -152,12 +180,13 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
         span = (config.num_frames - 1) * config.frame_stride + 1
         self.windows: list[tuple[str, int]] = []
         for eid in ids:
-            length = self.dataset.entry(eid).length
+            length = episode_length(self.dataset, eid)
             self.windows.extend((eid, s) for s in range(0, length - span + 1, config.window_stride))
         if not self.windows:
             raise ValidationError("data", f"episodes with at least {span} frames in {config.source}",
                                   f"{len(ids)} episodes, none long enough")
         self._episodes: OrderedDict = OrderedDict()
+        self._masks: dict[str, np.ndarray] = {}
         self._cache: dict[int, dict] = {}
         self._latents = self._open_latents() if config.latents_dir else None
 
@@ -171,10 +200,45 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
                 self._episodes.popitem(last=False)
         return self._episodes[eid]
 
+    def _extraction_file(self, episode_id: str, kind: str) -> Path:
+        """``flow_dir``'s file of an episode: ``flows/<id>.cflow.safetensors`` or ``masks/<id>.agentmask.npz``
+        of an extraction output, or ``<id>.cflow.safetensors`` directly in the folder."""
+        root, name = Path(self.config.flow_dir), safe_name(episode_id)
+        sub, suffix = ("flows", ".cflow.safetensors") if kind == "flow" else ("masks", ".agentmask.npz")
+        for path in (root / sub / f"{name}{suffix}", root / f"{name}{suffix}", root / f"{episode_id}{suffix}"):
+            if path.is_file():
+                return path
+        return root / sub / f"{name}{suffix}"
+
+    def _agent_masks(self, episode, stream, frames, plan) -> np.ndarray:
+        """(T, H, W) bool actor masks of the window: segmentation, else extraction masks, else an error."""
+        c = self.config
+        rw, rh, left, top = plan
+        if stream.segmentation is not None:
+            return np.stack([resize_crop_mask(stream.agent_mask(t), rw, rh, left, top, c.width, c.height)
+                             for t in frames])
+        path = self._extraction_file(episode.episode_id, "masks") if c.flow_dir is not None else None
+        if path is not None and path.is_file():
+            if episode.episode_id not in self._masks:
+                self._masks = {episode.episode_id: load_agent_masks(path)}
+            masks = self._masks[episode.episode_id]
+            want = (episode.num_frames, stream.camera.height, stream.camera.width)
+            if masks.shape != want:
+                raise ValidationError("agent masks", f"shape {want} (frames, camera {stream.name}'s height, width)",
+                                      f"shape {masks.shape}", path)
+            return np.stack([resize_crop_mask(masks[t], rw, rh, left, top, c.width, c.height) for t in frames])
+        if c.no_agent_mask:
+            return np.zeros((len(frames), c.height, c.width), bool)
+        raise ValidationError(
+            f"agent masks of episode {episode.episode_id}",
+            "the dataset's segmentation, or the extraction's masks/<id>.agentmask.npz in data.flow_dir "
+            "(contactflow extract --out DIR; train --flow-dir DIR), or --no-agent-mask to train unmasked",
+            "neither" if path is None else f"no segmentation and no {path}", self.config.source)
+
     def _flow(self, episode):
         c = self.config
         if c.flow_dir is not None:
-            path = Path(c.flow_dir) / f"{episode.episode_id}.cflow.safetensors"
+            path = self._extraction_file(episode.episode_id, "flow")
             if not path.is_file():
                 raise FileFormatError(path, f"no contact flow for episode {episode.episode_id}")
             return load_flow(path)
@@ -195,11 +259,7 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
         frames = [start + i * c.frame_stride for i in range(c.num_frames)]
         rgb = np.stack([resize_crop_rgb(np.asarray(stream.rgb[t]), rw, rh, left, top, c.width, c.height)
                         for t in frames])
-        if stream.segmentation is not None:
-            agent = np.stack([resize_crop_mask(stream.agent_mask(t), rw, rh, left, top, c.width, c.height)
-                              for t in frames])
-        else:
-            agent = np.zeros((c.num_frames, c.height, c.width), bool)
+        agent = self._agent_masks(episode, stream, frames, (rw, rh, left, top))
         flow = self._flow(episode)
         span = (c.num_frames - 1) * c.frame_stride + 1
         flow = flow.crop(start, span).resample(c.frame_stride)
@@ -255,6 +315,10 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
         d.pop("latents_dir")
         d.pop("cache_windows")
         d.pop("control_source")  # latents encode the video only; any control may train on them
+        d.pop("no_agent_mask")
+        d.pop("target_fps")  # only chooses frame_stride, which is recorded
+        if d.get("dataset_options") is None:  # manifests written before the field existed stay valid
+            d.pop("dataset_options")
         return {"data": d, "windows": [list(w) for w in self.windows]}
 
     def _open_latents(self) -> Path:

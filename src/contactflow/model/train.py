@@ -239,6 +239,11 @@ def train(config: TrainConfig, progress: bool = True) -> dict:
             if module is not None:
                 module.enable_gradient_checkpointing()
     dataset = ContactFlowClipDataset(d)
+    if accelerator.is_main_process:
+        c, fps = dataset.config, dataset.source_fps
+        rate = f"{fps:g} fps -> {fps / c.frame_stride:g} fps" if fps else "fps unknown"
+        print(f"train: preset {preset.name}, clips {c.num_frames}x{c.height}x{c.width}, frame stride {c.frame_stride} "
+              f"({rate}), {len(dataset)} windows from {len(dataset.episode_ids)} episodes of {c.source}", flush=True)
     dataset.warm(progress=progress and accelerator.is_main_process)
     sampler = EpochSampler(len(dataset), config.seed)
     loader = torch.utils.data.DataLoader(dataset, batch_size=config.batch_size, sampler=sampler, collate_fn=collate,

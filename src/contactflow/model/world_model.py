@@ -28,6 +28,7 @@ from contactflow.model.building import (
     ParameterCounts,
     build_branch,
     build_scheduler,
+    load_scheduler,
     build_transformer,
     build_vae,
     check_backbone,
@@ -146,7 +147,6 @@ class ContactFlowWorldModel:
     def _load(cls, preset: ModelPreset, backbone_dir: Path, branch_dir: Path | None, device, dtype):
         from diffusers import (
             AutoencoderKLWan,
-            FlowMatchEulerDiscreteScheduler,
             WanTransformer3DModel,
             WanVACETransformer3DModel,
         )
@@ -186,8 +186,7 @@ class ContactFlowWorldModel:
             tokenizer = ByT5Tokenizer()
         else:
             text_encoder, tokenizer = tiny_text_encoder(preset.text_encoder)
-        scheduler = (FlowMatchEulerDiscreteScheduler.from_pretrained(backbone_dir / "scheduler")
-                     if (backbone_dir / "scheduler").is_dir() else build_scheduler(preset))
+        scheduler = load_scheduler(backbone_dir / "scheduler", preset)
         bcls = ContactFlowVACEAdapter if preset.variant == "vace" else ContactFlowControlNet
         branches = []
         for sub, tr in (("branch", transformer), ("branch_2", transformer_2)):
