@@ -32,13 +32,16 @@ def register(subparsers) -> None:
     p.add_argument("--camera", default=None, help="camera name (default: the first static camera)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--depth", default="dataset", choices=("dataset", "sgbm", "foundationstereo"),
+                   help="depth source: the dataset's own, or estimated from its stereo recordings (DROID raw)")
+    p.add_argument("--depth-weights", default=None, help="FoundationStereo checkpoint (.pth, cfg.yaml beside it)")
     add_dataset_arguments(p)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     job = ExtractJob(args.dataset, args.out, args.backends, RobotExtractionConfig(camera=args.camera),
-                     args.score, args.nouns, options_from_args(args))
+                     args.score, args.nouns, options_from_args(args), args.depth, args.depth_weights)
     summary = run_extraction(job, workers=args.workers, ray_address=args.ray_address, resume=args.resume,
                              progress=not args.no_progress).to_dict()
     if args.json:

@@ -28,6 +28,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from contactflow.backends.depth import add_stereo_depth, make_estimator, require_depth
 from contactflow.core.atomic import Manifest
 from contactflow.core.errors import ContactFlowError, ValidationError, require
 from contactflow.data.readers.registry import open_dataset
@@ -54,6 +55,11 @@ class ExtractJob:
         nouns: noun extractor choice (``"auto"``, ``"spacy"``, ``"builtin"``).
         dataset_options: ``open_dataset`` keyword arguments (``format``, ``calibration``,
             ``extrinsics``, ``image_transform``; ``data.readers.registry.dataset_options``).
+        depth: where depth comes from: ``"dataset"`` (as recorded), ``"sgbm"`` or
+            ``"foundationstereo"`` (estimated from the episode's stereo recordings,
+            ``backends.depth``); an episode whose camera ends up without depth is skipped with
+            reason ``missing_depth`` and the fix in its detail.
+        depth_weights: FoundationStereo checkpoint path.
     """
 
     dataset: str
@@ -63,6 +69,8 @@ class ExtractJob:
     score: bool = False
     nouns: str = "auto"
     dataset_options: dict = field(default_factory=dict)
+    depth: str = "dataset"
+    depth_weights: str | None = None
 
 
 def extract_one(job: ExtractJob, index: int) -> dict:
@@ -79,6 +87,14 @@ def extract_one(job: ExtractJob, index: int) -> dict:
             return rec | {"status": "skipped", "reason": code, "detail": str(exc), "seconds": time.perf_counter() - t0}
         rec["embodiment"] = episode.robot.embodiment if episode.robot is not None else None
         rec["frames"] = episode.num_frames
+        camera = getattr(job.config, "camera", None) or episode.camera_stream(None).name
+        if job.depth != "dataset":
+            add_stereo_depth(episode, make_estimator(job.depth, job.depth_weights), cameras=[camera])
+        try:
+            require_depth(episode, camera)
+        except ValidationError as exc:
+            return rec | {"status": "skipped", "reason": "missing_depth", "detail": str(exc),
+                          "seconds": time.perf_counter() - t0}
         if episode.metadata.get("calibrated") is False:
             return rec | {"status": "skipped", "reason": "missing_calibration",
                           "detail": "the dataset stores no camera calibration for this episode",

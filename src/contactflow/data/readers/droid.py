@@ -307,6 +307,20 @@ def _open_recording(folder: Path, serial: str, T: int):
     return _LeftHalfFrames(frames) if path == stereo else frames
 
 
+def _stereo_entry(folder: Path, h5: _H5, serial: str, T: int) -> dict | None:
+    """``{"path", "baseline_m"}`` of a camera's side-by-side ``<serial>-stereo.mp4``, or None.
+
+    The baseline is the distance between the recorded ``<serial>_left`` and ``<serial>_right``
+    extrinsics at the first step (DROID records both); without the right one there is no entry.
+    """
+    path = folder / "recordings" / "MP4" / f"{serial}-stereo.mp4"
+    left, right = f"{EXTRINSICS_GROUP}/{serial}_left", f"{EXTRINSICS_GROUP}/{serial}_right"
+    if not (path.is_file() and h5.has(left) and h5.has(right)):
+        return None
+    a, b = h5.read(left, (None, 6), T)[0], h5.read(right, (None, 6), T)[0]
+    return {"path": str(path), "baseline_m": float(np.linalg.norm(b[:3] - a[:3]))}
+
+
 def _wrist_extrinsics(h5: _H5, serial: str, T: int, cartesian: np.ndarray, config: DroidConfig
                       ) -> tuple[np.ndarray, np.ndarray]:
     """(6-vectors that define it, (T, 4, 4) per-step poses) of the wrist camera.
@@ -376,7 +390,7 @@ def read_droid_episode(folder: str | Path, config: DroidConfig | None = None) ->
         gripper = h5.read(f"{ROBOT_STATE}/gripper_position", (None,), T)
         cartesian = h5.read(f"{ROBOT_STATE}/cartesian_position", (None, 6), T)
         robot = robot_track(joints, gripper, cartesian, config, traj_path)
-        cameras, uncalibrated = {}, []
+        cameras, uncalibrated, stereo = {}, [], {}
         for role, name in CAMERA_ROLES:
             serial = meta.get(f"{role}_cam_serial")
             if not serial:
@@ -411,6 +425,9 @@ def read_droid_episode(folder: str | Path, config: DroidConfig | None = None) ->
             if not calibrated:
                 uncalibrated.append(name)
             cameras[name] = CameraStream(name, camera, frames, poses=poses, calibrated=calibrated)
+            pair = _stereo_entry(folder, h5, serial, T)
+            if pair is not None:
+                stereo[name] = pair
     instructions = _language_of(_JsonByEpisode(config.language_path), episode_keys) if config.language_path else []
     language = instructions[0] if instructions else str(meta.get("current_task", ""))
     success = _success_of(meta, folder)
@@ -419,7 +436,8 @@ def read_droid_episode(folder: str | Path, config: DroidConfig | None = None) ->
                                                              CAMERA_ROLES},
                                                  "instructions": instructions or [language],
                                                  "tcp_offset_m": list(map(float, config.tcp_offset)),
-                                                 "ee_pose": "panda_link8 flange @ tcp_offset"},
+                                                 "ee_pose": "panda_link8 flange @ tcp_offset",
+                                                 "stereo": stereo},
                 "uncalibrated_cameras": uncalibrated, "calibrated": not uncalibrated}
     _warn_uncalibrated(uncalibrated)
     try:
