@@ -52,7 +52,7 @@ def test_language_fps_success_and_robot_come_from_the_file(tmp_path, fx):
     assert ds.episode_ids == ["demo_0", "demo_1"]
     ep = ds.load_episode("demo_0")
     assert ep.language == "put the bowl on the plate" and ep.fps == 20.0 and ep.success is True
-    assert ep.robot.joint_positions.shape == (fx.LIBERO_T, 7)
+    assert ep.robot.joint_positions.shape == (fx.LIBERO_T, 8)  # 7 arm joints + finger joint 1
     # ee_states: position (0.1 t, 0, 1) and axis-angle (pi, 0, 0), the right_hand body's orientation; the
     # grip site is turned -90 degrees about the body's z (RIGHT_HAND_TO_GRIP_SITE)
     np.testing.assert_allclose(ep.robot.ee_pose[3, :3, 3], [0.3, 0.0, 1.0])

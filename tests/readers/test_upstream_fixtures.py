@@ -134,3 +134,15 @@ def test_droid_raw_written_with_write_dict_to_hdf5_reads_calibrated_from_the_tra
     pts = np.stack([(u - K[0, 2]) / K[0, 0] * d, (v - K[1, 2]) / K[1, 1] * d, d, np.ones_like(d)], -1)[keep]
     z = (pts @ ext.camera.T_world_cam.T)[:, 2]
     assert keep.mean() > 0.5 and np.std(z) < 0.005, (keep.mean(), np.std(z))
+
+
+def test_libero_depth_with_the_calibrations_depth_planes_puts_the_table_at_its_height():
+    ds = open_dataset(LIBERO / "lift_demo.hdf5", calibration=LIBERO / "calibration.json")
+    cam = ds.load_episode(0).cameras["agentview"]
+    d = np.asarray(cam.depth[0], np.float64)
+    K, T = cam.camera.K, cam.camera.T_world_cam
+    v, u = np.mgrid[0:d.shape[0], 0:d.shape[1]]
+    pts = np.stack([(u - K[0, 2]) / K[0, 0] * d, (v - K[1, 2]) / K[1, 1] * d, d, np.ones_like(d)], -1).reshape(-1, 4)
+    z = (pts @ T.T)[:, 2]
+    assert np.mean(np.abs(z - 0.8) < 0.005) > 0.7  # robosuite Lift's table top is at z = 0.8 m (table_offset)
+    assert open_dataset(LIBERO / "lift_demo.hdf5").load_episode(0).cameras["agentview"].depth is None  # no planes

@@ -65,7 +65,7 @@ def dataset_summary(path: Path, episode: str | None, args: argparse.Namespace | 
         ep = dataset.load_episode(key)
         return {"kind": "episode", "path": str(path), **ep.summary()}
     ids = [str(i) for i in dataset.episode_ids]
-    out = {"kind": "dataset", "path": str(path), "format": detect_format(path), "episodes": len(dataset),
+    out = {"kind": "dataset", "path": str(path), "reader": detect_format(path), "episodes": len(dataset),
            "episode_ids": ids}
     if hasattr(dataset, "summary"):
         out.update(dataset.summary())

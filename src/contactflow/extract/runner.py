@@ -87,6 +87,10 @@ def extract_one(job: ExtractJob, index: int) -> dict:
             return rec | {"status": "skipped", "reason": code, "detail": str(exc), "seconds": time.perf_counter() - t0}
         rec["embodiment"] = episode.robot.embodiment if episode.robot is not None else None
         rec["frames"] = episode.num_frames
+        if episode.metadata.get("calibrated") is False:
+            return rec | {"status": "skipped", "reason": "missing_calibration",
+                          "detail": "the dataset stores no camera calibration for this episode",
+                          "seconds": time.perf_counter() - t0}
         camera = getattr(job.config, "camera", None) or episode.camera_stream(None).name
         if job.depth != "dataset":
             add_stereo_depth(episode, make_estimator(job.depth, job.depth_weights), cameras=[camera])
@@ -94,10 +98,6 @@ def extract_one(job: ExtractJob, index: int) -> dict:
             require_depth(episode, camera)
         except ValidationError as exc:
             return rec | {"status": "skipped", "reason": "missing_depth", "detail": str(exc),
-                          "seconds": time.perf_counter() - t0}
-        if episode.metadata.get("calibrated") is False:
-            return rec | {"status": "skipped", "reason": "missing_calibration",
-                          "detail": "the dataset stores no camera calibration for this episode",
                           "seconds": time.perf_counter() - t0}
         backends = job.backends(episode) if callable(job.backends) else RobotBackends.preset(
             job.backends, episode, getattr(job.config, "camera", None), job.nouns)

@@ -6,7 +6,7 @@ Layout (Lifelong-Robot-Learning/LIBERO ``scripts/create_dataset.py``)::
                                 (JSON with env_kwargs.control_freq), macros_image_convention
     /data/demo_<i>/obs/agentview_rgb      (T, H, W, 3) uint8   (128x128 in the release)
     /data/demo_<i>/obs/eye_in_hand_rgb    (T, H, W, 3) uint8
-    /data/demo_<i>/obs/joint_states       (T, 7) rad
+    /data/demo_<i>/obs/joint_states       (T, 7) rad (read with finger joint 1 appended: 8 joints)
     /data/demo_<i>/obs/gripper_states     (T, 2) finger joint positions, m
     /data/demo_<i>/obs/ee_states          (T, 6) eef position + axis-angle (robosuite quat2axisangle)
     /data/demo_<i>/obs/{ee_pos, ee_ori}   (T, 3) each, the halves of ee_states
@@ -62,7 +62,9 @@ LIBERO_FPS = 20.0
 EMBODIMENT = "panda"
 """Franka Panda (robosuite's model has the same kinematics as the registered ``panda``)."""
 
-PANDA_JOINT_NAMES = tuple(f"panda_joint{i}" for i in range(1, 8))
+PANDA_JOINT_NAMES = tuple(f"panda_joint{i}" for i in range(1, 8)) + ("panda_finger_joint1",)
+"""The arm's 7 joints and the first finger joint (``gripper_states[:, 0]``, 0 .. 0.04 m, as the
+registered Franka description's ``panda_finger_joint1``; the second finger mirrors it)."""
 
 RIGHT_HAND_TO_GRIP_SITE = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
 """Rotation of robosuite's Panda ``gripper0_grip_site`` in the ``robot0_right_hand`` body frame
@@ -84,6 +86,9 @@ class CameraCalibration:
         T_world_cam: (4, 4) camera -> world, OpenCV axes, for a static camera; or None.
         T_ee_cam: (4, 4) camera pose in the end-effector (``grip_site``) frame for a camera on the
             hand (per-frame poses = ``ee_pose @ T_ee_cam``); or None.
+        depth_near: near plane of robosuite's depth buffer, m (``model.vis.map.znear *
+            model.stat.extent``); with ``depth_far`` it turns ``<camera>_depth`` into meters.
+        depth_far: far plane, m (``model.vis.map.zfar * model.stat.extent``).
     """
 
     K: np.ndarray
@@ -91,6 +96,8 @@ class CameraCalibration:
     height: int
     T_world_cam: np.ndarray | None = None
     T_ee_cam: np.ndarray | None = None
+    depth_near: float | None = None
+    depth_far: float | None = None
 
 
 def read_calibration(source: str | Path | dict) -> dict[str, CameraCalibration]:
@@ -143,8 +150,13 @@ def read_calibration(source: str | Path | dict) -> dict[str, CameraCalibration]:
         key = "T_world_cam" if static is not None else "T_ee_cam"
         pose = check_array(f"{f}.{key}", static if static is not None else mounted, (4, 4), dtype=np.float64,
                            source=where)
+        near, far = entry.get("depth_near"), entry.get("depth_far")
+        if (near is None) != (far is None) or (near is not None and not 0 < float(near) < float(far)):
+            raise ValidationError(f"{f}.depth_near/depth_far", "both or neither, 0 < near < far (meters)",
+                                  f"{near!r} / {far!r}", where)
         cal = CameraCalibration(K, int(entry["width"]), int(entry["height"]),
-                                pose if static is not None else None, pose if mounted is not None else None)
+                                pose if static is not None else None, pose if mounted is not None else None,
+                                None if near is None else float(near), None if far is None else float(far))
         try:  # K and the pose must make a valid camera (positive focal lengths, rigid pose)
             Camera(cal.K, cal.width, cal.height, pose)
         except ValidationError as exc:
@@ -294,6 +306,8 @@ class LiberoDataset:
         T_world_base = base_pose_from_mjcf(model_xml) if isinstance(model_xml, str) else None
 
         spec = EMBODIMENTS.get(EMBODIMENT)
+        fingers = read("obs/gripper_states", (None, 2), T)
+        joints = np.concatenate([joints, np.clip(fingers[:, :1], 0.0, self.open_width / 2)], axis=1)
         robot = RobotTrack(EMBODIMENT, spec.resolve_path() if spec is not None else "", PANDA_JOINT_NAMES, joints,
                            state, np.eye(4) if T_world_base is None else T_world_base, width, ee_pose)
         flip = str(attrs.get("macros_image_convention", "opengl")).lower() != "opencv"
@@ -319,8 +333,15 @@ class LiberoDataset:
                 camera = Camera(cal.K, cal.width, cal.height, cal.T_world_cam if poses is None else poses[0])
                 if (cal.width, cal.height) != (w, h):
                     camera = camera.resized(w, h)
-            cameras[name] = CameraStream(name, camera, ArrayFrames(np.ascontiguousarray(rgb), key), poses=poses,
-                                         calibrated=cal is not None)
+            depth = None
+            if cal is not None and cal.depth_near is not None and f"obs/{name}_depth" in grp:
+                z = read(f"obs/{name}_depth", (None, h, w, None), T, dtype=np.float64).reshape(T, h, w)
+                z = z[:, ::-1] if flip else z
+                # robosuite camera_utils.get_real_depth_map: near / (1 - z (1 - near / far))
+                depth = (cal.depth_near / (1.0 - z * (1.0 - cal.depth_near / cal.depth_far))).astype(np.float32)
+                depth = ArrayFrames(np.ascontiguousarray(depth), f"{key[:-4]}_depth")
+            cameras[name] = CameraStream(name, camera, ArrayFrames(np.ascontiguousarray(rgb), key), depth=depth,
+                                         poses=poses, calibrated=cal is not None)
         problem = _json_attr(attrs, "problem_info", file)
         env_args = _json_attr(attrs, "env_args", file)
         fps = float((env_args.get("env_kwargs") or {}).get("control_freq") or LIBERO_FPS)
