@@ -15,13 +15,13 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from contactflow.data.video_io import VideoAppender
 
 from benchmarks import best_time, result
 from contactflow.core.camera import Camera
 from contactflow.data.episode import CameraStream, Episode, RobotTrack
 from contactflow.data.frames import VideoFrames
 from contactflow.data.lerobot import write_dataset
-from contactflow.data.video_io import VideoAppender
 
 
 def _frames(T: int, h: int, w: int, seed: int) -> np.ndarray:

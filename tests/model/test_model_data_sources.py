@@ -9,7 +9,6 @@ import pytest
 
 from contactflow.core.errors import FileFormatError, ValidationError
 from contactflow.core.io import save_flow
-from contactflow.data.episode import CameraStream
 from contactflow.data.lerobot import write_dataset
 from contactflow.extract.robot.output import encode_agent_masks
 from contactflow.model.configuration_contactflow import PRESETS
@@ -71,7 +70,8 @@ def test_masks_of_another_size_are_refused(unsegmented, tmp_path):
     (bad / "flows").mkdir(parents=True)
     (bad / "masks").mkdir()
     for eid, m in masks.items():
-        (bad / "flows" / f"{eid}.cflow.safetensors").write_bytes((out / "flows" / f"{eid}.cflow.safetensors").read_bytes())
+        name = f"{eid}.cflow.safetensors"
+        (bad / "flows" / name).write_bytes((out / "flows" / name).read_bytes())
         (bad / "masks" / f"{eid}.agentmask.npz").write_bytes(encode_agent_masks(m[:, ::2]))
     ds = ContactFlowClipDataset(ClipDataConfig(source=str(data), flow_dir=str(bad), num_frames=5, window_stride=4))
     with pytest.raises(ValidationError, match="agent masks"):

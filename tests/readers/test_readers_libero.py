@@ -56,8 +56,8 @@ def test_language_fps_success_and_robot_come_from_the_file(tmp_path, fx):
     # ee_states: position (0.1 t, 0, 1) and axis-angle (pi, 0, 0), the right_hand body's orientation; the
     # grip site is turned -90 degrees about the body's z (RIGHT_HAND_TO_GRIP_SITE)
     np.testing.assert_allclose(ep.robot.ee_pose[3, :3, 3], [0.3, 0.0, 1.0])
-    np.testing.assert_allclose(ep.robot.ee_pose[0, :3, :3], np.diag([1.0, -1.0, -1.0]) @ [[0, 1, 0], [-1, 0, 0], [0, 0, 1]],
-                               atol=1e-12)
+    hand_to_site = [[0, 1, 0], [-1, 0, 0], [0, 0, 1]]
+    np.testing.assert_allclose(ep.robot.ee_pose[0, :3, :3], np.diag([1.0, -1.0, -1.0]) @ hand_to_site, atol=1e-12)
 
 
 def test_robot_base_pose_is_taken_from_the_model_file(tmp_path, fx):

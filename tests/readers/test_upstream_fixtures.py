@@ -91,7 +91,8 @@ def test_libero_file_from_robosuite_ee_pose_is_the_grip_site_and_wrist_camera_fo
     for t in (0, 20, 47):  # to 1 mm / 1e-3 (a wrong ee orientation is 90 degrees and ~5 cm off)
         np.testing.assert_allclose(poses[t], T_world_base @ pose_from_euler6(wrist[t]), atol=1e-3)
     assert ep.language == "lift the red cube" and ep.fps == 20 and ep.success is True
-    # robosuite resets the fingers half open (state 0.48), the policy opens them, then closes them on the cube (final state 0.39)
+    # robosuite resets the fingers half open (state 0.48), the policy opens them, then closes them on the cube
+    # (final state 0.39)
     assert ep.robot.gripper_state[:24].min() < 0.05 and ep.robot.gripper_state[-1] > 0.35
 
 

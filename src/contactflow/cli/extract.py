@@ -6,7 +6,6 @@ import argparse
 import json
 
 from contactflow.cli.dataset_args import add_dataset_arguments, options_from_args
-
 from contactflow.cli.verbs import VERBS
 from contactflow.extract.robot import RobotExtractionConfig
 from contactflow.extract.runner import ExtractJob, run_extraction
@@ -16,9 +15,10 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "extract", help=VERBS["extract"],
         description="Run the robot contact-flow pipeline (paper Sec. 3.3.2) on every episode of a dataset "
-                    "(LeRobot with our sidecars, DROID, LIBERO: docs/readers.md). Resumable: rerun with --resume after an interruption.")
-    p.add_argument("--dataset", required=True, help="dataset: LeRobot folder, DROID raw folder, LIBERO .hdf5 "
-                                                    "(docs/readers.md)")
+                    "(LeRobot with our sidecars, DROID, LIBERO: docs/readers.md). Resumable: rerun with --resume "
+                    "after an interruption.")
+    p.add_argument("--dataset", required=True,
+                   help="dataset: LeRobot folder, DROID raw folder, LIBERO .hdf5 (docs/readers.md)")
     p.add_argument("--out", required=True, help="output folder (flows/, masks/, qc/, manifest.jsonl)")
     p.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
     p.add_argument("--ray-address", default=None,

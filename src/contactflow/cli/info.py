@@ -11,6 +11,7 @@ from contactflow.cli.dataset_args import add_dataset_arguments, is_dataset_path,
 from contactflow.cli.verbs import VERBS
 from contactflow.core.errors import ContactFlowError, FileFormatError
 from contactflow.core.io import load_flow
+from contactflow.data.readers.registry import detect_format
 
 
 def register(subparsers) -> None:
@@ -57,8 +58,6 @@ def _lerobot_dataset_class(path: Path):
 
 def dataset_summary(path: Path, episode: str | None, args: argparse.Namespace | None = None) -> dict:
     """JSON-serializable summary of a dataset (any format ``open_dataset`` reads) or one of its episodes."""
-    from contactflow.data.readers.registry import detect_format
-
     dataset = open_from_args(path, args or argparse.Namespace())
     if episode is not None:
         key = int(episode) if str(episode).isdigit() else episode

@@ -25,8 +25,8 @@ def register(subparsers) -> None:
     p.add_argument("flow_file", type=Path, help="a .cflow.safetensors file")
     p.add_argument("--out", type=Path, required=True, help="output .mp4")
     p.add_argument("--rgb", type=Path, default=None,
-                   help="video, or dataset (LeRobot, DROID, LIBERO; with --episode / --camera), to draw on; its first T "
-                        "frames are used (default: black frames at the camera size)")
+                   help="video, or dataset (LeRobot, DROID, LIBERO; with --episode / --camera), to draw on; "
+                        "its first T frames are used (default: black frames at the camera size)")
     p.add_argument("--episode", default="0", help="with a dataset --rgb: episode index or id (default 0)")
     p.add_argument("--camera", default=None, help="with a dataset --rgb: camera name (default: the first)")
     p.add_argument("--mode", choices=("flow", "trail"), default="flow",

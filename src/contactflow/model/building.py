@@ -3,9 +3,11 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
+from pathlib import Path
 
-from contactflow.core.errors import ValidationError
+from contactflow.core.errors import FileFormatError, ValidationError
 from contactflow.model import flow_matching as fm
 from contactflow.model.configuration_contactflow import ModelPreset
 from contactflow.model.controlnet import ContactFlowControlNet
@@ -71,12 +73,7 @@ def load_scheduler(folder, preset: ModelPreset):
     instead of the shifted 999, 964, 923 ... at shift 3), which also moves a two-expert model's
     switch. Without a ``scheduler/`` folder: ``build_scheduler(preset)``.
     """
-    import json
-    from pathlib import Path
-
     import diffusers
-
-    from contactflow.core.errors import FileFormatError
 
     folder = Path(folder)
     path = folder / "scheduler_config.json"

@@ -28,12 +28,12 @@ from contactflow.model.building import (
     ParameterCounts,
     build_branch,
     build_scheduler,
-    load_scheduler,
     build_transformer,
     build_vae,
     check_backbone,
     check_branch,
     count_parameters,
+    load_scheduler,
 )
 from contactflow.model.configuration_contactflow import ModelPreset, check_clip_size, get_preset
 from contactflow.model.controlnet import ContactFlowControlNet

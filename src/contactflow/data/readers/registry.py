@@ -12,7 +12,13 @@ import numpy as np
 
 from contactflow.core.errors import FileFormatError, ValidationError
 from contactflow.data.lerobot import LeRobotDataset
-from contactflow.data.readers.droid import DroidLeRobotDataset, DroidRawDataset, find_episode_folders, is_droid_lerobot
+from contactflow.data.readers.droid import (
+    DroidConfig,
+    DroidLeRobotDataset,
+    DroidRawDataset,
+    find_episode_folders,
+    is_droid_lerobot,
+)
 from contactflow.data.readers.libero import LiberoDataset, is_libero_file
 from contactflow.data.sidecar import read_json
 
@@ -91,8 +97,6 @@ def open_dataset(path: str | Path, format: str | None = "auto", *, calibration=N
 
 def _open(path, fmt: str, calibration, extrinsics, options: dict):
     if fmt in ("droid_lerobot", "droid_raw") and (calibration is not None or extrinsics is not None):
-        from contactflow.data.readers.droid import DroidConfig
-
         config = options.pop("config", None) or DroidConfig()
         options["config"] = dataclasses.replace(
             config, intrinsics_path=calibration if calibration is not None else config.intrinsics_path,
