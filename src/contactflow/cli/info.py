@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 from pathlib import Path
 
@@ -42,18 +41,6 @@ def flow_summary(path: Path) -> dict:
             "T_world_cam": cam.T_world_cam.tolist()},
         "metadata": flow.metadata,
     }
-
-
-def _lerobot_dataset_class(path: Path):
-    try:
-        module = importlib.import_module("contactflow.data.lerobot")
-    except ModuleNotFoundError as exc:
-        if exc.name != "contactflow.data.lerobot":
-            raise
-        raise ContactFlowError(
-            f"{path}: looks like a dataset folder, but this build has no LeRobot reader "
-            "(module contactflow.data.lerobot is missing)") from exc
-    return module.LeRobotDataset
 
 
 def dataset_summary(path: Path, episode: str | None, args: argparse.Namespace | None = None) -> dict:
