@@ -8,7 +8,7 @@ from pathlib import Path
 
 from contactflow.cli.dataset_args import add_dataset_arguments, is_dataset_path, open_from_args
 from contactflow.cli.verbs import VERBS
-from contactflow.core.errors import ContactFlowError, FileFormatError
+from contactflow.core.errors import FileFormatError
 from contactflow.core.io import load_flow
 from contactflow.data.readers.registry import detect_format
 
