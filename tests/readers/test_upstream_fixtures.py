@@ -147,3 +147,16 @@ def test_libero_depth_with_the_calibrations_depth_planes_puts_the_table_at_its_h
     z = (pts @ T.T)[:, 2]
     assert np.mean(np.abs(z - 0.8) < 0.005) > 0.7  # robosuite Lift's table top is at z = 0.8 m (table_offset)
     assert open_dataset(LIBERO / "lift_demo.hdf5").load_episode(0).cameras["agentview"].depth is None  # no planes
+
+
+def test_image_transform_flips_every_frame_and_is_recorded():
+    plain = open_dataset(LEROBOT / "lerobot_v30_plain").load_episode(0)
+    ds = open_dataset(LEROBOT / "lerobot_v30_plain", image_transform="hflip")
+    ep = ds.load_episode(0)
+    assert ep.metadata["image_transform"] == "hflip" and len(ds) == 2 and ds.fps == 10
+    flipped = np.asarray(plain.cameras["wrist"].rgb[4])[:, ::-1]
+    np.testing.assert_array_equal(np.asarray(ep.cameras["wrist"].rgb[4]), flipped)
+    with pytest.raises(ValidationError, match="image_transform"):
+        open_dataset(LEROBOT / "lerobot_v30_plain", image_transform="rot90")
+    with pytest.raises(ValidationError, match="calibration"):
+        open_dataset(LEROBOT / "lerobot_v30_plain", calibration="cal.json")

@@ -89,7 +89,8 @@ def extract_one(job: ExtractJob, index: int) -> dict:
         rec["frames"] = episode.num_frames
         if episode.metadata.get("calibrated") is False:
             return rec | {"status": "skipped", "reason": "missing_calibration",
-                          "detail": "the dataset stores no camera calibration for this episode",
+                          "detail": "the dataset stores no camera calibration for this episode: give it with "
+                                    "--calibration (LIBERO calibration JSON, DROID intrinsics.json; docs/readers.md)",
                           "seconds": time.perf_counter() - t0}
         camera = getattr(job.config, "camera", None) or episode.camera_stream(None).name
         if job.depth != "dataset":
