@@ -28,6 +28,7 @@ def test_info_opens_every_fixture_format(path, capsys):
     assert summary["episodes"] >= 1 and summary["reader"] in ("libero", "droid_raw", "lerobot", "droid_lerobot")
 
 
+@pytest.mark.slow  # ~40 s: extraction of 48 frames, 2 training steps, 2 sampling steps
 def test_libero_from_files_to_an_imagined_scored_clip(tmp_path, capsys):
     cal = str(LIBERO / "calibration.json")
     data = str(LIBERO / "lift_demo.hdf5")

@@ -123,3 +123,34 @@ def test_the_scheduler_a_wan_folder_ships_is_loaded_with_its_flow_shift(tmp_path
     (tmp_path / "other" / "scheduler_config.json").write_text(json.dumps({**cfg, "_class_name": "NoSuchScheduler"}))
     with pytest.raises(FileFormatError, match="NoSuchScheduler"):
         load_scheduler(tmp_path / "other", PRESETS["wan22_ti2v_5b"])
+
+
+def test_weighted_epoch_sampler_draws_sources_by_weight_and_repeats_by_seed():
+    from contactflow.model.train import WeightedEpochSampler
+
+    s = WeightedEpochSampler([10, 30], [0.8, 0.2], seed=3)
+    draws = []
+    for epoch in range(50):
+        s.set_epoch(epoch)
+        draws += list(s)
+    first = np.mean(np.asarray(draws) < 10)
+    assert abs(first - 0.8) < 0.03 and len(draws) == 50 * 40 and max(draws) < 40
+    s.set_epoch(7)
+    again = WeightedEpochSampler([10, 30], [0.8, 0.2], seed=3)
+    again.set_epoch(7)
+    assert list(s) == list(again)
+
+
+def test_train_mixes_two_sources_from_the_command_line(unsegmented, synthetic_dataset, tmp_path, capsys):
+    from contactflow.cli.main import main
+
+    data, out, _ = unsegmented
+    rc = main(["train", "tiny", "--data", str(synthetic_dataset), "--data", str(data), "--flow-dir", "none",
+               "--flow-dir", str(out), "--mix", "0.7,0.3", "--max-steps", "2", "--batch-size", "2",
+               "--output", str(tmp_path / "run"), "--set", "data.num_frames=5", "--json"])
+    assert rc == 0
+    printed = capsys.readouterr().out
+    assert "weight 0.700" in printed and "weight 0.300" in printed
+    with pytest.raises(ValidationError, match="mix"):
+        TrainConfig.from_dict({"preset": "tiny", "data": {"source": "a"}, "extra_sources": [{"source": "b"}],
+                               "mix": [1.0]})

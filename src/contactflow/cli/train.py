@@ -20,8 +20,12 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("train", help=VERBS["train"],
                               description=__doc__)
     p.add_argument("config", help="preset name (tiny, wan22_ti2v_5b, ...) or a YAML/JSON TrainConfig file")
-    p.add_argument("--data", help="dataset (LeRobot folder, DROID raw folder, LIBERO .hdf5; data.source)")
-    p.add_argument("--flow-dir", help="extraction output (contactflow extract --out: flows/, masks/; data.flow_dir)")
+    p.add_argument("--data", action="append", default=None,
+                   help="dataset (LeRobot folder, DROID raw folder, LIBERO .hdf5; data.source); repeat to mix sources")
+    p.add_argument("--flow-dir", action="append", default=None,
+                   help="extraction output (contactflow extract --out: flows/, masks/; data.flow_dir); one per --data "
+                        "when mixing ('none': that source's ground truth)")
+    p.add_argument("--mix", default=None, help="sampling weights of the --data sources, e.g. 0.7,0.3 (TrainConfig.mix)")
     p.add_argument("--no-agent-mask", action="store_true",
                    help="train without agent masks when the data has neither segmentation nor extraction masks")
     p.add_argument("--weights", help="Wan diffusers directory or contactflow checkpoint to start from")
@@ -64,10 +68,21 @@ def build_config(args):
     d.update({k: v for k, v in flags.items() if v is not None})
     if args.no_control:
         d["use_control"] = False
-    if args.data:
-        d["data"]["source"] = args.data
-    if args.flow_dir:
-        d["data"]["flow_dir"] = args.flow_dir
+    data = list(args.data or [])
+    flows = [None if f.lower() == "none" else f for f in (args.flow_dir or [])]
+    if flows and data and len(flows) != len(data):
+        raise ValidationError("--flow-dir", f"one per --data ({len(data)})", f"{len(flows)}")
+    if data:
+        d["data"]["source"] = data[0]
+        d["extra_sources"] = [{"source": src, **({"flow_dir": flows[i + 1]} if flows else {})}
+                              for i, src in enumerate(data[1:])]
+    if flows and flows[0] is not None:
+        d["data"]["flow_dir"] = flows[0]
+    if args.mix:
+        try:
+            d["mix"] = [float(x) for x in args.mix.split(",")]
+        except ValueError as exc:
+            raise ValidationError("--mix", "comma-separated weights (0.7,0.3)", repr(args.mix)) from exc
     if getattr(args, "no_agent_mask", False):
         d["data"]["no_agent_mask"] = True
     options = options_from_args(args)

@@ -56,6 +56,11 @@ class TrainConfig:
         num_workers: data-loader workers.
         num_threads: torch CPU threads (1 on shared machines).
         time_limit_s: stop (and save) after this many seconds of training (0 = no limit).
+        extra_sources: more training sources mixed with ``data``: each a dict of ``data`` fields
+            that differ (``source``, ``flow_dir``, ``dataset_options``, ``no_agent_mask`` ...);
+            clip size and stride settings are ``data``'s. E.g. a human-demonstration dataset
+            with its extraction output beside a robot dataset (the paper's all-mix).
+        mix: sampling weights, ``data`` first then ``extra_sources`` (normalized; None: equal).
     """
 
     preset: str = "tiny"
@@ -89,6 +94,8 @@ class TrainConfig:
     num_workers: int = 0
     num_threads: int = 1
     time_limit_s: float = 0.0
+    extra_sources: list = field(default_factory=list)
+    mix: list | None = None
 
     def __post_init__(self):
         if isinstance(self.data, dict):
@@ -103,6 +110,14 @@ class TrainConfig:
             raise ValidationError("min_lr_ratio", "a fraction in [0, 1]", repr(self.min_lr_ratio))
         if not 0.0 <= self.control_dropout < 1.0:
             raise ValidationError("control_dropout", "a probability in [0, 1)", repr(self.control_dropout))
+        allowed = {f.name for f in dataclasses.fields(ClipDataConfig)}
+        for i, src in enumerate(self.extra_sources):
+            bad = sorted(set(src) - allowed) if isinstance(src, dict) else ["(not a mapping)"]
+            if bad:
+                raise ValidationError(f"extra_sources[{i}]", f"ClipDataConfig fields {sorted(allowed)}", f"{bad}")
+        if self.mix is not None and len(self.mix) != 1 + len(self.extra_sources):
+            raise ValidationError("mix", f"{1 + len(self.extra_sources)} weights (data, then each extra source)",
+                                  f"{len(self.mix)}")
         for name in ("max_steps", "batch_size", "gradient_accumulation"):
             if int(getattr(self, name)) < 1:
                 raise ValidationError(name, "a positive integer", repr(getattr(self, name)))

@@ -339,6 +339,38 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
         return {f"lat_{k}": v for k, v in load_file(str(path)).items()}
 
 
+class MixedClipDataset(torch.utils.data.ConcatDataset):
+    """Several clip sources trained together with sampling weights (``train --data A --data B --mix 0.7,0.3``).
+
+    Items are those of the sources, indexed one after the other; ``weights`` (one per source,
+    normalized) say how often the trainer's ``WeightedEpochSampler`` draws from each. Every
+    source cuts clips of the same size (the first source's ``num_frames``, ``height``, ``width``).
+    """
+
+    def __init__(self, datasets: list[ContactFlowClipDataset], weights: list[float]):
+        if len(datasets) != len(weights) or not datasets:
+            raise ValidationError("mix", f"one weight per data source ({len(datasets)})", f"{len(weights)} weights")
+        w = np.asarray(weights, np.float64)
+        if not (np.isfinite(w).all() and (w >= 0).all() and w.sum() > 0):
+            raise ValidationError("mix", "non-negative weights with a positive sum", f"{list(weights)}")
+        first = datasets[0].config
+        for ds in datasets[1:]:
+            c = ds.config
+            if (c.num_frames, c.height, c.width) != (first.num_frames, first.height, first.width):
+                raise ValidationError(f"data source {c.source}", f"clips {first.num_frames}x{first.height}x"
+                                      f"{first.width} (the first source's)", f"{c.num_frames}x{c.height}x{c.width}")
+        super().__init__(datasets)
+        self.sources = list(datasets)
+        self.weights = (w / w.sum()).tolist()
+        self.config = first
+        self.source_fps = datasets[0].source_fps
+        self.episode_ids = [e for ds in datasets for e in ds.episode_ids]
+
+    def warm(self, progress: bool = False) -> None:
+        for ds in self.sources:
+            ds.warm(progress)
+
+
 def vae_fingerprint(vae) -> str:
     """A short hash of a VAE's weights: precomputed latents are only valid for the VAE that made them."""
     h = hashlib.sha256()

@@ -10,6 +10,7 @@ dropout) comes from the restored global RNG.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
@@ -26,7 +27,7 @@ from tqdm import tqdm
 from contactflow.core.errors import FileFormatError, MissingWeightsError, ValidationError
 from contactflow.model.configuration_contactflow import check_clip_size, get_preset
 from contactflow.model.configuration_train import TrainConfig
-from contactflow.model.dataset import ContactFlowClipDataset, check_latents_vae
+from contactflow.model.dataset import ContactFlowClipDataset, MixedClipDataset, check_latents_vae
 from contactflow.model.world_model import ContactFlowWorldModel
 
 logger = logging.getLogger(__name__)
@@ -51,6 +52,34 @@ class EpochSampler(torch.utils.data.Sampler):
     def __iter__(self):
         g = torch.Generator().manual_seed(self.seed * 100003 + self.epoch)
         return iter(torch.randperm(self.length, generator=g).tolist())
+
+
+class WeightedEpochSampler(torch.utils.data.Sampler):
+    """Seeded draws over concatenated sources: each of the ``sum(lengths)`` items of an epoch comes from
+    source ``s`` with probability ``weights[s]``, walking a per-epoch permutation of that source's
+    items (cycled when drawn more often than it has items). The same on every process."""
+
+    def __init__(self, lengths: list[int], weights: list[float], seed: int):
+        self.lengths, self.weights, self.seed, self.epoch = list(lengths), list(weights), seed, 0
+        self.offsets = [sum(self.lengths[:i]) for i in range(len(self.lengths))]
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return sum(self.lengths)
+
+    def __iter__(self):
+        g = torch.Generator().manual_seed(self.seed * 100003 + self.epoch)
+        perms = [torch.randperm(n, generator=g).tolist() for n in self.lengths]
+        picks = torch.multinomial(torch.tensor(self.weights, dtype=torch.float64), len(self), replacement=True,
+                                  generator=g).tolist()
+        used = [0] * len(self.lengths)
+        out = []
+        for s in picks:
+            out.append(self.offsets[s] + perms[s][used[s] % self.lengths[s]])
+            used[s] += 1
+        return iter(out)
 
 
 def collate(items: list[dict]) -> dict:
@@ -239,13 +268,21 @@ def train(config: TrainConfig, progress: bool = True) -> dict:
             if module is not None:
                 module.enable_gradient_checkpointing()
     dataset = ContactFlowClipDataset(d)
+    if config.extra_sources:
+        if d.latents_dir is not None:
+            raise ValidationError("data.latents_dir", "none when mixing data sources", repr(d.latents_dir))
+        extra = [ContactFlowClipDataset(dataclasses.replace(d, **src)) for src in config.extra_sources]
+        dataset = MixedClipDataset([dataset, *extra], config.mix or [1.0] * (1 + len(extra)))
     if accelerator.is_main_process:
         c, fps = dataset.config, dataset.source_fps
         rate = f"{fps:g} fps -> {fps / c.frame_stride:g} fps" if fps else "fps unknown"
         print(f"train: preset {preset.name}, clips {c.num_frames}x{c.height}x{c.width}, frame stride {c.frame_stride} "
               f"({rate}), {len(dataset)} windows from {len(dataset.episode_ids)} episodes of {c.source}", flush=True)
+        for src, w in zip(getattr(dataset, "sources", []), getattr(dataset, "weights", [])):
+            print(f"train: source {src.config.source}: weight {w:.3f}, {len(src)} windows", flush=True)
     dataset.warm(progress=progress and accelerator.is_main_process)
-    sampler = EpochSampler(len(dataset), config.seed)
+    sampler = (WeightedEpochSampler([len(x) for x in dataset.sources], dataset.weights, config.seed)
+               if isinstance(dataset, MixedClipDataset) else EpochSampler(len(dataset), config.seed))
     loader = torch.utils.data.DataLoader(dataset, batch_size=config.batch_size, sampler=sampler, collate_fn=collate,
                                          num_workers=config.num_workers, drop_last=len(dataset) >= config.batch_size,
                                          # own generator: creating an iterator must not draw from the global
