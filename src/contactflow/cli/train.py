@@ -112,7 +112,7 @@ def run(args) -> int:
         precompute_latents(model, ContactFlowClipDataset(data), args.precompute_latents)
         config = dataclasses.replace(config, data=dataclasses.replace(config.data,
                                                                        latents_dir=args.precompute_latents))
-    summary = train(config, progress=not args.json)
+    summary = train(config, progress=not args.json, on_start=lambda line: print(line, flush=True))
     if args.json:
         print(json.dumps(summary))
     else:

@@ -234,8 +234,22 @@ def find_resume(config: TrainConfig) -> Path | None:
     return path
 
 
-def train(config: TrainConfig, progress: bool = True) -> dict:
-    """Run training; returns a summary (steps, final loss, seconds, output paths)."""
+def clip_summary(dataset, preset_name: str) -> list[str]:
+    """Lines saying what training cuts: clip size, frame stride and rates, windows, sources and weights."""
+    c, fps = dataset.config, dataset.source_fps
+    rate = f"{fps:g} fps -> {fps / c.frame_stride:g} fps" if fps else "fps unknown"
+    lines = [f"train: preset {preset_name}, clips {c.num_frames}x{c.height}x{c.width}, frame stride {c.frame_stride} "
+             f"({rate}), {len(dataset)} windows from {len(dataset.episode_ids)} episodes of {c.source}"]
+    for src, w in zip(getattr(dataset, "sources", []), getattr(dataset, "weights", [])):
+        lines.append(f"train: source {src.config.source}: weight {w:.3f}, {len(src)} windows")
+    return lines
+
+
+def train(config: TrainConfig, progress: bool = True, on_start=None) -> dict:
+    """Run training; returns a summary (steps, final loss, seconds, output paths).
+
+    ``on_start``: called with each line of ``clip_summary`` before the first step (the command
+    prints them; they are also logged at info)."""
     from accelerate import Accelerator
     from accelerate.utils import DistributedDataParallelKwargs, set_seed
 
@@ -274,12 +288,10 @@ def train(config: TrainConfig, progress: bool = True) -> dict:
         extra = [ContactFlowClipDataset(dataclasses.replace(d, **src)) for src in config.extra_sources]
         dataset = MixedClipDataset([dataset, *extra], config.mix or [1.0] * (1 + len(extra)))
     if accelerator.is_main_process:
-        c, fps = dataset.config, dataset.source_fps
-        rate = f"{fps:g} fps -> {fps / c.frame_stride:g} fps" if fps else "fps unknown"
-        print(f"train: preset {preset.name}, clips {c.num_frames}x{c.height}x{c.width}, frame stride {c.frame_stride} "
-              f"({rate}), {len(dataset)} windows from {len(dataset.episode_ids)} episodes of {c.source}", flush=True)
-        for src, w in zip(getattr(dataset, "sources", []), getattr(dataset, "weights", [])):
-            print(f"train: source {src.config.source}: weight {w:.3f}, {len(src)} windows", flush=True)
+        for line in clip_summary(dataset, preset.name):
+            logger.info(line)
+            if on_start is not None:
+                on_start(line)
     dataset.warm(progress=progress and accelerator.is_main_process)
     sampler = (WeightedEpochSampler([len(x) for x in dataset.sources], dataset.weights, config.seed)
                if isinstance(dataset, MixedClipDataset) else EpochSampler(len(dataset), config.seed))
