@@ -1,6 +1,6 @@
 """`contactflow imagine`: imagine the clip that follows a first frame under a contact flow.
 
-The first frame is an image file or an episode of a LeRobot dataset (``--first-frame DATASET
+The first frame is an image file or an episode of a dataset (LeRobot, DROID, LIBERO) (``--first-frame DATASET
 --episode ID``; then the flow defaults to the episode's ground-truth contact patch and the real
 clip is shown beside the imagined one). Writes ``imagined.mp4`` and ``side_by_side.mp4`` (the
 imagination, the same with the contact-flow overlay, and the real clip when known). The frame and
@@ -25,6 +25,7 @@ import numpy as np
 import torch
 from PIL import Image
 
+from contactflow.cli.dataset_args import add_dataset_arguments, is_dataset_path, open_from_args
 from contactflow.cli.verbs import VERBS
 from contactflow.core.agent_masks import encode_agent_masks
 from contactflow.core.atomic import atomic_write_bytes
@@ -32,7 +33,6 @@ from contactflow.core.errors import ValidationError
 from contactflow.core.io import load_flow
 from contactflow.core.video import write_video
 from contactflow.core.viz import overlay, side_by_side
-from contactflow.data.lerobot import LeRobotDataset
 from contactflow.model.configuration_contactflow import DECODE_MODES
 from contactflow.model.predictor import ImagineSettings, load_world_model
 from contactflow.model.processor_contactflow import OutOfDistributionWarning
@@ -47,7 +47,8 @@ def register(subparsers) -> None:
                         "preset name (random weights; tiny presets only)")
     p.add_argument("--preset", help="preset of a plain Wan diffusers directory")
     p.add_argument("--base", help="Wan directory for a branch-only checkpoint")
-    p.add_argument("--first-frame", required=True, help="image file (png/jpg) or LeRobot dataset directory")
+    p.add_argument("--first-frame", required=True,
+                   help="image file (png/jpg) or a dataset (LeRobot, DROID, LIBERO: docs/readers.md)")
     p.add_argument("--episode", help="episode id or index when --first-frame is a dataset")
     p.add_argument("--camera", help="camera name (default: the first static camera)")
     p.add_argument("--start", type=int, default=0, help="first frame index in the episode / flow")
@@ -64,6 +65,7 @@ def register(subparsers) -> None:
                                        "episode_<id>_start<start>)")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--json", action="store_true")
+    add_dataset_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -79,8 +81,8 @@ def run(args) -> int:
     real_src = agent_src = None
     embodiment = None
     src = Path(args.first_frame)
-    if src.is_dir():
-        ds = LeRobotDataset(src)
+    if is_dataset_path(src):
+        ds = open_from_args(src, args)
         episode = ds.load_episode(int(args.episode) if (args.episode or "0").isdigit() else args.episode)
         stream = episode.camera_stream(args.camera)
         camera, first_src = stream.camera, np.asarray(stream.rgb[args.start])

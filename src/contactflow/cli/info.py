@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 from pathlib import Path
 
+from contactflow.cli.dataset_args import add_dataset_arguments, is_dataset_path, open_from_args
 from contactflow.cli.verbs import VERBS
-from contactflow.core.errors import ContactFlowError, FileFormatError
+from contactflow.core.errors import FileFormatError
 from contactflow.core.io import load_flow
+from contactflow.data.readers.registry import detect_format
 
 
 def register(subparsers) -> None:
@@ -18,10 +19,11 @@ def register(subparsers) -> None:
         description="Summarize a contact flow file (.cflow.safetensors), a LeRobot dataset folder, "
                     "or one episode of it (--episode).",
     )
-    p.add_argument("path", type=Path, help="a .cflow.safetensors file or a LeRobot dataset folder")
+    p.add_argument("path", type=Path, help="a .cflow.safetensors file or a dataset (LeRobot, DROID, LIBERO)")
     p.add_argument("--episode", default=None,
                    help="for a dataset: summarize this episode (index or episode id) instead of the dataset")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    add_dataset_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -41,29 +43,16 @@ def flow_summary(path: Path) -> dict:
     }
 
 
-def _lerobot_dataset_class(path: Path):
-    try:
-        module = importlib.import_module("contactflow.data.lerobot")
-    except ModuleNotFoundError as exc:
-        if exc.name != "contactflow.data.lerobot":
-            raise
-        raise ContactFlowError(
-            f"{path}: looks like a dataset folder, but this build has no LeRobot reader "
-            "(module contactflow.data.lerobot is missing)") from exc
-    return module.LeRobotDataset
-
-
-def dataset_summary(path: Path, episode: str | None) -> dict:
-    """JSON-serializable summary of a LeRobot dataset folder or one of its episodes."""
-    if not (path / "meta" / "info.json").is_file():
-        raise FileFormatError(path, "not a LeRobot dataset folder (no meta/info.json)")
-    dataset = _lerobot_dataset_class(path)(path)
+def dataset_summary(path: Path, episode: str | None, args: argparse.Namespace | None = None) -> dict:
+    """JSON-serializable summary of a dataset (any format ``open_dataset`` reads) or one of its episodes."""
+    dataset = open_from_args(path, args or argparse.Namespace())
     if episode is not None:
         key = int(episode) if str(episode).isdigit() else episode
         ep = dataset.load_episode(key)
         return {"kind": "episode", "path": str(path), **ep.summary()}
     ids = [str(i) for i in dataset.episode_ids]
-    out = {"kind": "dataset", "path": str(path), "episodes": len(dataset), "episode_ids": ids}
+    out = {"kind": "dataset", "path": str(path), "reader": detect_format(path), "episodes": len(dataset),
+           "episode_ids": ids}
     if hasattr(dataset, "summary"):
         out.update(dataset.summary())
     return out
@@ -103,8 +92,8 @@ def _print_human(summary: dict) -> None:
 
 def run(args: argparse.Namespace) -> int:
     path: Path = args.path
-    if path.is_dir():
-        summary = dataset_summary(path, args.episode)
+    if is_dataset_path(path):
+        summary = dataset_summary(path, args.episode, args)
     elif path.is_file():
         summary = flow_summary(path)
     else:

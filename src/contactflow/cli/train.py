@@ -8,6 +8,7 @@ import json
 
 import torch
 
+from contactflow.cli.dataset_args import add_dataset_arguments, options_from_args
 from contactflow.cli.verbs import VERBS
 from contactflow.core.errors import ValidationError
 from contactflow.model.configuration_train import TrainConfig
@@ -19,8 +20,14 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("train", help=VERBS["train"],
                               description=__doc__)
     p.add_argument("config", help="preset name (tiny, wan22_ti2v_5b, ...) or a YAML/JSON TrainConfig file")
-    p.add_argument("--data", help="LeRobot dataset directory (data.source)")
-    p.add_argument("--flow-dir", help="extraction output with <episode_id>.cflow.safetensors (data.flow_dir)")
+    p.add_argument("--data", action="append", default=None,
+                   help="dataset (LeRobot folder, DROID raw folder, LIBERO .hdf5; data.source); repeat to mix sources")
+    p.add_argument("--flow-dir", action="append", default=None,
+                   help="extraction output (contactflow extract --out: flows/, masks/; data.flow_dir); one per --data "
+                        "when mixing ('none': that source's ground truth)")
+    p.add_argument("--mix", default=None, help="sampling weights of the --data sources, e.g. 0.7,0.3 (TrainConfig.mix)")
+    p.add_argument("--no-agent-mask", action="store_true",
+                   help="train without agent masks when the data has neither segmentation nor extraction masks")
     p.add_argument("--weights", help="Wan diffusers directory or contactflow checkpoint to start from")
     p.add_argument("--output", help="output directory (output_dir)")
     p.add_argument("--max-steps", type=int)
@@ -39,6 +46,7 @@ def register(subparsers) -> None:
     p.add_argument("--precompute-latents", metavar="DIR",
                    help="encode all windows with the VAE into DIR, then train with data.latents_dir=DIR")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    add_dataset_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -60,10 +68,26 @@ def build_config(args):
     d.update({k: v for k, v in flags.items() if v is not None})
     if args.no_control:
         d["use_control"] = False
-    if args.data:
-        d["data"]["source"] = args.data
-    if args.flow_dir:
-        d["data"]["flow_dir"] = args.flow_dir
+    data = list(args.data or [])
+    flows = [None if f.lower() == "none" else f for f in (args.flow_dir or [])]
+    if flows and data and len(flows) != len(data):
+        raise ValidationError("--flow-dir", f"one per --data ({len(data)})", f"{len(flows)}")
+    if data:
+        d["data"]["source"] = data[0]
+        d["extra_sources"] = [{"source": src, **({"flow_dir": flows[i + 1]} if flows else {})}
+                              for i, src in enumerate(data[1:])]
+    if flows and flows[0] is not None:
+        d["data"]["flow_dir"] = flows[0]
+    if args.mix:
+        try:
+            d["mix"] = [float(x) for x in args.mix.split(",")]
+        except ValueError as exc:
+            raise ValidationError("--mix", "comma-separated weights (0.7,0.3)", repr(args.mix)) from exc
+    if getattr(args, "no_agent_mask", False):
+        d["data"]["no_agent_mask"] = True
+    options = options_from_args(args)
+    if options != {"format": "auto"}:
+        d["data"]["dataset_options"] = options
     for item in args.set:
         if "=" not in item:
             raise ValidationError("--set", "KEY=VALUE", repr(item))
@@ -75,7 +99,7 @@ def build_config(args):
         target[name] = _value(value)
     config = TrainConfig.from_dict(d)
     if not config.data.source:
-        raise ValidationError("data.source", "a LeRobot dataset directory (--data DIR)", "nothing")
+        raise ValidationError("data.source", "a dataset (--data PATH)", "nothing")
     return dataclasses.replace(config)
 
 
@@ -88,7 +112,7 @@ def run(args) -> int:
         precompute_latents(model, ContactFlowClipDataset(data), args.precompute_latents)
         config = dataclasses.replace(config, data=dataclasses.replace(config.data,
                                                                        latents_dir=args.precompute_latents))
-    summary = train(config, progress=not args.json)
+    summary = train(config, progress=not args.json, on_start=lambda line: print(line, flush=True))
     if args.json:
         print(json.dumps(summary))
     else:

@@ -14,6 +14,8 @@ process that died) is retried by the next resume.
 
 from __future__ import annotations
 
+import json
+import logging
 import multiprocessing
 import time
 import traceback
@@ -26,12 +28,15 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from contactflow.backends.depth import add_stereo_depth, make_estimator, require_depth
 from contactflow.core.atomic import Manifest
 from contactflow.core.errors import ContactFlowError, ValidationError, require
-from contactflow.data.lerobot import LeRobotDataset
+from contactflow.data.readers.registry import open_dataset
 from contactflow.extract.robot import EpisodeSkipped, RobotBackends, extract_robot_episode
 from contactflow.extract.robot.output import write_outputs
 from contactflow.extract.score import aggregate_scores, score_flow
+
+logger = logging.getLogger(__name__)
 
 MANIFEST = "manifest.jsonl"
 FINAL_STATUSES = ("done", "skipped", "rejected")
@@ -48,6 +53,13 @@ class ExtractJob:
         config: pipeline parameters (a ``RobotExtractionConfig``), None for the defaults.
         score: score each episode against its ``ground_truth["contact_patch"]``.
         nouns: noun extractor choice (``"auto"``, ``"spacy"``, ``"builtin"``).
+        dataset_options: ``open_dataset`` keyword arguments (``format``, ``calibration``,
+            ``extrinsics``, ``image_transform``; ``data.readers.registry.dataset_options``).
+        depth: where depth comes from: ``"dataset"`` (as recorded), ``"sgbm"`` or
+            ``"foundationstereo"`` (estimated from the episode's stereo recordings,
+            ``backends.depth``); an episode whose camera ends up without depth is skipped with
+            reason ``missing_depth`` and the fix in its detail.
+        depth_weights: FoundationStereo checkpoint path.
     """
 
     dataset: str
@@ -56,6 +68,9 @@ class ExtractJob:
     config: object = None
     score: bool = False
     nouns: str = "auto"
+    dataset_options: dict = field(default_factory=dict)
+    depth: str = "dataset"
+    depth_weights: str | None = None
 
 
 def extract_one(job: ExtractJob, index: int) -> dict:
@@ -63,7 +78,7 @@ def extract_one(job: ExtractJob, index: int) -> dict:
     t0 = time.perf_counter()
     rec: dict = {"index": int(index)}
     try:
-        ds = _dataset(job.dataset)
+        ds = _dataset(job.dataset, job.dataset_options)
         rec["id"] = ds.episode_ids[index]
         try:
             episode = ds.load_episode(index)
@@ -74,7 +89,16 @@ def extract_one(job: ExtractJob, index: int) -> dict:
         rec["frames"] = episode.num_frames
         if episode.metadata.get("calibrated") is False:
             return rec | {"status": "skipped", "reason": "missing_calibration",
-                          "detail": "the dataset stores no camera calibration for this episode",
+                          "detail": "the dataset stores no camera calibration for this episode: give it with "
+                                    "--calibration (LIBERO calibration JSON, DROID intrinsics.json; docs/readers.md)",
+                          "seconds": time.perf_counter() - t0}
+        camera = getattr(job.config, "camera", None) or episode.camera_stream(None).name
+        if job.depth != "dataset":
+            add_stereo_depth(episode, make_estimator(job.depth, job.depth_weights), cameras=[camera])
+        try:
+            require_depth(episode, camera)
+        except ValidationError as exc:
+            return rec | {"status": "skipped", "reason": "missing_depth", "detail": str(exc),
                           "seconds": time.perf_counter() - t0}
         backends = job.backends(episode) if callable(job.backends) else RobotBackends.preset(
             job.backends, episode, getattr(job.config, "camera", None), job.nouns)
@@ -102,6 +126,7 @@ def extract_one(job: ExtractJob, index: int) -> dict:
         rec.update(status="failed", reason=type(exc).__name__, detail=str(exc)[:500],
                    traceback=traceback.format_exc(limit=5)[-2000:])
         rec.setdefault("id", f"index-{index}")
+        logger.warning("episode %s failed: %s: %s", rec["id"], type(exc).__name__, exc)
     rec["seconds"] = time.perf_counter() - t0
     return rec
 
@@ -109,10 +134,11 @@ def extract_one(job: ExtractJob, index: int) -> dict:
 _DATASETS: dict[str, object] = {}
 
 
-def _dataset(root: str):
-    if root not in _DATASETS:
-        _DATASETS[root] = LeRobotDataset(root)
-    return _DATASETS[root]
+def _dataset(root: str, options: dict | None = None):
+    key = json.dumps([root, options or {}], sort_keys=True)
+    if key not in _DATASETS:
+        _DATASETS[key] = open_dataset(root, **(options or {}))
+    return _DATASETS[key]
 
 
 @dataclass
@@ -172,7 +198,7 @@ def run_extraction(job: ExtractJob, workers: int = 1, ray_address: str | None = 
         raise ValidationError("--out", "a new folder, or --resume to continue the run in it",
                               f"{out} already holds a manifest of a previous run")
     out.mkdir(parents=True, exist_ok=True)
-    ds = _dataset(job.dataset)
+    ds = _dataset(job.dataset, job.dataset_options)
     ids = ds.episode_ids
     records = manifest.records()
     finished = {r["id"] for r in records if r.get("status") in FINAL_STATUSES}

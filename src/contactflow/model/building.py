@@ -3,9 +3,11 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
+from pathlib import Path
 
-from contactflow.core.errors import ValidationError
+from contactflow.core.errors import FileFormatError, ValidationError
 from contactflow.model import flow_matching as fm
 from contactflow.model.configuration_contactflow import ModelPreset
 from contactflow.model.controlnet import ContactFlowControlNet
@@ -60,6 +62,31 @@ def build_scheduler(preset: ModelPreset):
     from diffusers import FlowMatchEulerDiscreteScheduler
 
     return FlowMatchEulerDiscreteScheduler(num_train_timesteps=fm.NUM_TRAIN_TIMESTEPS, shift=preset.flow_shift)
+
+
+def load_scheduler(folder, preset: ModelPreset):
+    """The sampler a Wan folder ships (``scheduler/scheduler_config.json``), of the class it names.
+
+    The Diffusers Wan repos ship ``UniPCMultistepScheduler`` with ``flow_shift`` and
+    ``use_flow_sigmas``; loading that config into another class (e.g.
+    ``FlowMatchEulerDiscreteScheduler``) silently drops the shift (timesteps 1000, 889, 778 ...
+    instead of the shifted 999, 964, 923 ... at shift 3), which also moves a two-expert model's
+    switch. Without a ``scheduler/`` folder: ``build_scheduler(preset)``.
+    """
+    import diffusers
+
+    folder = Path(folder)
+    path = folder / "scheduler_config.json"
+    if not folder.is_dir():
+        return build_scheduler(preset)
+    try:
+        name = json.loads(path.read_text()).get("_class_name", "FlowMatchEulerDiscreteScheduler")
+    except (OSError, ValueError) as exc:
+        raise FileFormatError(path, f"not a readable scheduler config: {exc}") from exc
+    cls = getattr(diffusers, str(name), None)
+    if cls is None or not hasattr(cls, "from_pretrained"):
+        raise FileFormatError(path, f"unknown scheduler class {name!r} (diffusers {diffusers.__version__})")
+    return cls.from_pretrained(folder)
 
 
 def check_backbone(preset: ModelPreset, transformer, source) -> None:

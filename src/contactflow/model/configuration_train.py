@@ -65,6 +65,11 @@ class TrainConfig:
         validation_episodes: episode ids or indices held out for validation (their first window each).
         validation_clips: at most this many validation windows.
         validation_steps: sampler steps of the validation rollouts (few: a progress signal, not a score).
+        extra_sources: more training sources mixed with ``data``: each a dict of ``data`` fields
+            that differ (``source``, ``flow_dir``, ``dataset_options``, ``no_agent_mask`` ...);
+            clip size and stride settings are ``data``'s. E.g. a human-demonstration dataset
+            with its extraction output beside a robot dataset (the paper's all-mix).
+        mix: sampling weights, ``data`` first then ``extra_sources`` (normalized; None: equal).
     """
 
     preset: str = "tiny"
@@ -103,10 +108,12 @@ class TrainConfig:
     validation_episodes: list | None = None
     validation_clips: int = 2
     validation_steps: int = 8
+    extra_sources: list = field(default_factory=list)
+    mix: list | None = None
 
     def __post_init__(self):
         if isinstance(self.data, dict):
-            self.data = ClipDataConfig(**self.data)
+            self.data = ClipDataConfig(**{**self.preset_clip(self.preset), **self.data})
         if self.trainable not in TRAINABLE:
             raise ValidationError("trainable", f"one of {TRAINABLE}", repr(self.trainable))
         if self.mixed_precision not in PRECISIONS:
@@ -121,9 +128,30 @@ class TrainConfig:
             raise ValidationError("log_with", f"one of {TRACKERS}", repr(self.log_with))
         if self.validate_every and not self.validation_episodes:
             raise ValidationError("validation_episodes", "held-out episode ids when validate_every > 0", "none")
+        allowed = {f.name for f in dataclasses.fields(ClipDataConfig)}
+        for i, src in enumerate(self.extra_sources):
+            bad = sorted(set(src) - allowed) if isinstance(src, dict) else ["(not a mapping)"]
+            if bad:
+                raise ValidationError(f"extra_sources[{i}]", f"ClipDataConfig fields {sorted(allowed)}", f"{bad}")
+        if self.mix is not None and len(self.mix) != 1 + len(self.extra_sources):
+            raise ValidationError("mix", f"{1 + len(self.extra_sources)} weights (data, then each extra source)",
+                                  f"{len(self.mix)}")
         for name in ("max_steps", "batch_size", "gradient_accumulation"):
             if int(getattr(self, name)) < 1:
                 raise ValidationError(name, "a positive integer", repr(getattr(self, name)))
+
+    @staticmethod
+    def preset_clip(preset: str) -> dict:
+        """The clip fields a preset fixes unless a config or flag says otherwise: ``num_frames``,
+        ``height``, ``width`` (the preset's true size: 49x480x832 for the Wan presets),
+        ``frame_stride`` None (chosen from the dataset's fps) and ``target_fps`` (the preset's)."""
+        from contactflow.model.configuration_contactflow import PRESETS
+
+        p = PRESETS.get(preset)
+        if p is None:
+            return {}
+        return {"num_frames": p.num_frames, "height": p.height, "width": p.width, "frame_stride": None,
+                "target_fps": p.fps}
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -141,7 +169,7 @@ class TrainConfig:
     def load(cls, path_or_preset: str) -> TrainConfig:
         """A preset name (defaults for that preset) or a YAML / JSON file of this dataclass."""
         if path_or_preset in PRESETS:
-            return cls(preset=path_or_preset)
+            return cls(preset=path_or_preset, data={})
         path = Path(path_or_preset)
         if not path.is_file():
             raise ValidationError("CONFIG", f"a preset name {sorted(PRESETS)} or a YAML/JSON file",

@@ -10,7 +10,9 @@ dropout) comes from the restored global RNG.
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import logging
 import math
 import random
 import shutil
@@ -28,9 +30,11 @@ from contactflow.core.viz import side_by_side
 from contactflow.model.checkpoint import strip_machine_paths, write_diffusers_index, write_model_card
 from contactflow.model.configuration_contactflow import check_clip_size, get_preset
 from contactflow.model.configuration_train import TrainConfig
-from contactflow.model.dataset import ContactFlowClipDataset, check_latents_vae
+from contactflow.model.dataset import ContactFlowClipDataset, MixedClipDataset, check_latents_vae
 from contactflow.model.validation import filmstrip, validate, validation_dataset
 from contactflow.model.world_model import ContactFlowWorldModel
+
+logger = logging.getLogger(__name__)
 
 LOG_NAME = "train_log.jsonl"
 
@@ -52,6 +56,34 @@ class EpochSampler(torch.utils.data.Sampler):
     def __iter__(self):
         g = torch.Generator().manual_seed(self.seed * 100003 + self.epoch)
         return iter(torch.randperm(self.length, generator=g).tolist())
+
+
+class WeightedEpochSampler(torch.utils.data.Sampler):
+    """Seeded draws over concatenated sources: each of the ``sum(lengths)`` items of an epoch comes from
+    source ``s`` with probability ``weights[s]``, walking a per-epoch permutation of that source's
+    items (cycled when drawn more often than it has items). The same on every process."""
+
+    def __init__(self, lengths: list[int], weights: list[float], seed: int):
+        self.lengths, self.weights, self.seed, self.epoch = list(lengths), list(weights), seed, 0
+        self.offsets = [sum(self.lengths[:i]) for i in range(len(self.lengths))]
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return sum(self.lengths)
+
+    def __iter__(self):
+        g = torch.Generator().manual_seed(self.seed * 100003 + self.epoch)
+        perms = [torch.randperm(n, generator=g).tolist() for n in self.lengths]
+        picks = torch.multinomial(torch.tensor(self.weights, dtype=torch.float64), len(self), replacement=True,
+                                  generator=g).tolist()
+        used = [0] * len(self.lengths)
+        out = []
+        for s in picks:
+            out.append(self.offsets[s] + perms[s][used[s] % self.lengths[s]])
+            used[s] += 1
+        return iter(out)
 
 
 def collate(items: list[dict]) -> dict:
@@ -206,8 +238,22 @@ def find_resume(config: TrainConfig) -> Path | None:
     return path
 
 
-def train(config: TrainConfig, progress: bool = True) -> dict:
-    """Run training; returns a summary (steps, final loss, seconds, output paths)."""
+def clip_summary(dataset, preset_name: str) -> list[str]:
+    """Lines saying what training cuts: clip size, frame stride and rates, windows, sources and weights."""
+    c, fps = dataset.config, dataset.source_fps
+    rate = f"{fps:g} fps -> {fps / c.frame_stride:g} fps" if fps else "fps unknown"
+    lines = [f"train: preset {preset_name}, clips {c.num_frames}x{c.height}x{c.width}, frame stride {c.frame_stride} "
+             f"({rate}), {len(dataset)} windows from {len(dataset.episode_ids)} episodes of {c.source}"]
+    for src, w in zip(getattr(dataset, "sources", []), getattr(dataset, "weights", [])):
+        lines.append(f"train: source {src.config.source}: weight {w:.3f}, {len(src)} windows")
+    return lines
+
+
+def train(config: TrainConfig, progress: bool = True, on_start=None) -> dict:
+    """Run training; returns a summary (steps, final loss, seconds, output paths).
+
+    ``on_start``: called with each line of ``clip_summary`` before the first step (the command
+    prints them; they are also logged at info)."""
     from accelerate import Accelerator
     from accelerate.utils import DistributedDataParallelKwargs, set_seed
 
@@ -250,8 +296,19 @@ def train(config: TrainConfig, progress: bool = True) -> dict:
         if overlap:
             raise ValidationError("validation_episodes", "episodes not trained on (set data.episodes to the training "
                                                          "episodes)", f"{overlap} are in the training data")
+    if config.extra_sources:
+        if d.latents_dir is not None:
+            raise ValidationError("data.latents_dir", "none when mixing data sources", repr(d.latents_dir))
+        extra = [ContactFlowClipDataset(dataclasses.replace(d, **src)) for src in config.extra_sources]
+        dataset = MixedClipDataset([dataset, *extra], config.mix or [1.0] * (1 + len(extra)))
+    if accelerator.is_main_process:
+        for line in clip_summary(dataset, preset.name):
+            logger.info(line)
+            if on_start is not None:
+                on_start(line)
     dataset.warm(progress=progress and accelerator.is_main_process)
-    sampler = EpochSampler(len(dataset), config.seed)
+    sampler = (WeightedEpochSampler([len(x) for x in dataset.sources], dataset.weights, config.seed)
+               if isinstance(dataset, MixedClipDataset) else EpochSampler(len(dataset), config.seed))
     loader = torch.utils.data.DataLoader(dataset, batch_size=config.batch_size, sampler=sampler, collate_fn=collate,
                                          num_workers=config.num_workers, drop_last=len(dataset) >= config.batch_size,
                                          # own generator: creating an iterator must not draw from the global
@@ -266,6 +323,7 @@ def train(config: TrainConfig, progress: bool = True) -> dict:
     resume = find_resume(config)
     if resume is not None:
         step = load_checkpoint(resume, accelerator, params, optimizer, lr_scheduler)
+        logger.info("resumed from %s at step %d", resume, step)
     if accelerator.is_main_process:
         out.mkdir(parents=True, exist_ok=True)
         (out / "train_config.json").write_text(json.dumps(config.to_dict(), indent=2))
@@ -322,8 +380,11 @@ def train(config: TrainConfig, progress: bool = True) -> dict:
             over_time = config.time_limit_s > 0 and time.time() - t_start > config.time_limit_s
             if config.checkpoint_every and step % config.checkpoint_every == 0 or over_time or step == config.max_steps:
                 save_checkpoint(out / f"checkpoint-{step}", accelerator, params, optimizer, lr_scheduler, step, config)
+                logger.info("step %d: checkpoint %s", step, out / f"checkpoint-{step}")
                 _prune(out, config.keep_checkpoints, accelerator)
             if over_time:
+                logger.warning("time limit %.0f s reached: stopping at step %d of %d", config.time_limit_s, step,
+                               config.max_steps)
                 stopped_early = True
             if step >= config.max_steps or stopped_early:
                 break
