@@ -18,10 +18,10 @@ import numpy as np
 
 from benchmarks import best_time, result
 from contactflow.core.camera import Camera
+from contactflow.core.video import VideoAppender
 from contactflow.data.episode import CameraStream, Episode, RobotTrack
 from contactflow.data.frames import VideoFrames
 from contactflow.data.lerobot import write_dataset
-from contactflow.data.video_io import VideoAppender
 
 
 def _frames(T: int, h: int, w: int, seed: int) -> np.ndarray:

@@ -1,7 +1,7 @@
 """Render-space gates: how well the posed model reproduces the observation.
 
 The model is rendered at the pose (mesh models: the z-buffer renderer of
-``extract.geometry.zbuffer``, each drawn pixel coloured by the nearest model point; point models:
+``geometry.zbuffer``, each drawn pixel coloured by the nearest model point; point models:
 the soft point-splat renderer without gradients on the camera-facing points, covered
 area > 0.5 as the mask) and compared with
 the observation:

@@ -5,7 +5,7 @@ against it pulls the model towards the camera by about half its depth (the "half
 Both alignment stages therefore only use the model points that are visible at the current pose:
 
 - ``"zbuffer"`` (meshes): the model mesh is rendered with the z-buffer renderer of
-  ``extract.geometry.zbuffer`` and a point is visible when it is within ``depth_tolerance`` of
+  ``geometry.zbuffer`` and a point is visible when it is within ``depth_tolerance`` of
   the rendered depth at its pixel (self-occlusion handled exactly, normals not needed);
 - ``"normals"`` (any model): a point is visible when its outward normal faces the camera
   (``n . p < 0`` in the camera frame); exact for convex shapes;
