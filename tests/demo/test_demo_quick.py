@@ -38,7 +38,7 @@ def test_quick_demo_report_comes_from_the_run(tmp_path, tiny_models):
         assert len(a["rollouts"][emb]["per_clip"]) == 1
         assert a["extraction"][emb]["episodes"] == 1
         # oracle-mask extraction of a clean grasp (README, 10 scenes: F1@1cm 0.98 Panda, 0.92 Kuka;
-        # this one scene at 96x96, seed 0: 0.985 and 0.999); a broken stage drops it far below
+        # one scene at 96x96: seed 0 0.985 and 0.999, seed 1 0.856 and 0.890); a broken stage drops it far below
         assert a["extraction"][emb]["f1_at_1cm"] >= 0.8
         assert a["extraction"][emb]["status"] == {"done": 1}
         # every model is scored once per decoding (default: direct and first-frame composite)
