@@ -19,6 +19,7 @@ from contactflow.data.video_io import VideoAppender
 
 from benchmarks import best_time, result
 from contactflow.core.camera import Camera
+from contactflow.core.video import VideoAppender
 from contactflow.data.episode import CameraStream, Episode, RobotTrack
 from contactflow.data.frames import VideoFrames
 from contactflow.data.lerobot import write_dataset
