@@ -73,3 +73,29 @@ def require(module: str, extra: str, purpose: str):
         return importlib.import_module(module)
     except ImportError as exc:  # pragma: no cover - depends on the environment
         raise MissingDependencyError(module.split(".")[0], extra, purpose) from exc
+
+
+class TerminatedError(KeyboardInterrupt):
+    """The process received SIGTERM (or SIGHUP): raised like Ctrl-C so that every ``finally`` and
+    atomic-output cleanup runs; ``signum`` gives the exit code ``128 + signum``."""
+
+    def __init__(self, signum: int):
+        self.signum = int(signum)
+        super().__init__(f"terminated by signal {self.signum}")
+
+
+_SECRET_ENV_WORDS = ("KEY", "TOKEN", "SECRET", "PASSWORD", "PASSWD", "CREDENTIAL")
+
+
+def redact(text: str) -> str:
+    """``text`` with secrets replaced by ``***``: the user-info part of URLs
+    (``http://user:KEY@host`` -> ``http://***@host``) and the value of every environment
+    variable whose name contains KEY, TOKEN, SECRET, PASSWORD or CREDENTIAL (values of 6+ chars)."""
+    import os
+    import re
+
+    text = re.sub(r"(?i)\b([a-z][a-z0-9+.-]*://)[^/\s@'\"]+@", r"\1***@", str(text))
+    for name, value in os.environ.items():
+        if len(value) >= 6 and any(w in name.upper() for w in _SECRET_ENV_WORDS) and value in text:
+            text = text.replace(value, "***")
+    return text

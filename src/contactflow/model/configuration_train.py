@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import dataclasses
 import json
 from dataclasses import dataclass, field
@@ -106,6 +108,18 @@ class TrainConfig:
         for name in ("max_steps", "batch_size", "gradient_accumulation"):
             if int(getattr(self, name)) < 1:
                 raise ValidationError(name, "a positive integer", repr(getattr(self, name)))
+        for name in ("learning_rate", "weight_decay", "max_grad_norm", "time_limit_s", "lora_alpha"):
+            v = getattr(self, name, 0.0)
+            if v is not None and (not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0
+                                  or (name == "learning_rate" and v == 0)):
+                raise ValidationError(name, "a finite number > 0" if name == "learning_rate" else "a finite number >= 0",
+                                      repr(v))
+        for name in ("seed", "lora_rank", "num_workers", "warmup_steps", "checkpoint_every", "keep_checkpoints"):
+            v = getattr(self, name, 0)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 0
+                                  or v >= (2**32 if name == "seed" else 2**63)):
+                raise ValidationError(name, "an integer in [0, 2**32)" if name == "seed" else "an integer >= 0",
+                                      repr(v))
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

@@ -15,6 +15,7 @@ import logging
 import math
 import random
 import shutil
+import sys
 import time
 from pathlib import Path
 
@@ -23,7 +24,9 @@ import torch
 from safetensors.torch import load_file, save_file
 from tqdm import tqdm
 
-from contactflow.core.errors import FileFormatError, MissingWeightsError, ValidationError
+from contactflow.core.atomic import atomic_directory, atomic_write_json, commit_directory
+from contactflow.core.errors import FileFormatError, ValidationError
+from contactflow.model import train_state as ckpt
 from contactflow.model.configuration_contactflow import check_clip_size, get_preset
 from contactflow.model.configuration_train import TrainConfig
 from contactflow.model.dataset import ContactFlowClipDataset, check_latents_vae
@@ -141,24 +144,43 @@ def _set_rng_state(state: dict) -> None:
 
 
 def save_checkpoint(path: Path, accelerator, params: dict, optimizer, lr_scheduler, step: int, config: TrainConfig):
-    """Write a resumable checkpoint: trainable params, optimizer, LR schedule, RNG (per process), step."""
-    path.mkdir(parents=True, exist_ok=True)
-    torch.save(_rng_state(), path / f"rng_{accelerator.process_index}.pt")
+    """Write a resumable checkpoint (see ``contactflow.model.checkpoint``): trainable params,
+    optimizer, LR schedule, RNG (per process), step; into a temporary folder renamed when complete."""
+    from safetensors.torch import save_file
+
+    tmp = path.with_name(path.name + ckpt.PARTIAL_SUFFIX)
+    if accelerator.is_main_process:
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir(parents=True)
+    accelerator.wait_for_everyone()
+    ckpt.save_state(tmp, f"rng_{accelerator.process_index}", _rng_state())
     accelerator.wait_for_everyone()
     if accelerator.is_main_process:
-        save_file({k: v.detach().cpu().contiguous() for k, v in params.items()}, str(path / "trainable.safetensors"))
-        torch.save(optimizer.state_dict(), path / "optimizer.pt")
-        torch.save(lr_scheduler.state_dict(), path / "scheduler.pt")
-        (path / "state.json").write_text(json.dumps({"step": step, "config": config.to_dict()}, indent=2))
+        save_file({k: v.detach().cpu().contiguous() for k, v in params.items()}, str(tmp / "trainable.safetensors"))
+        ckpt.save_state(tmp, "optimizer", optimizer.state_dict())
+        ckpt.save_state(tmp, "scheduler", lr_scheduler.state_dict())
+        ckpt.write_state(tmp, step, config.to_dict())
+        commit_directory(tmp, path, overwrite=True)
     accelerator.wait_for_everyone()
+
+
+def _legacy_state(path: Path, name: str):
+    """A pre-safetensors ``<name>.pt`` file, read with ``weights_only=True`` (never unpickles code)."""
+    f = path / f"{name}.pt"
+    try:
+        return torch.load(f, weights_only=True, map_location="cpu")
+    except FileNotFoundError as exc:
+        raise FileFormatError(f, "missing from the checkpoint") from exc
+    except Exception as exc:  # noqa: BLE001 - a refused or damaged pickle
+        raise FileFormatError(f, "cannot be read safely (an old or crafted pickle, or truncated; only plain tensors "
+                                 f"and containers are accepted): {' '.join(str(exc).split())[:160]}") from exc
 
 
 def load_checkpoint(path: Path, accelerator, params: dict, optimizer, lr_scheduler) -> int:
-    """Restore a checkpoint written by :func:`save_checkpoint`; returns its step."""
-    state_path = path / "state.json"
-    if not state_path.is_file():
-        raise FileFormatError(path, "not a training checkpoint (no state.json)")
-    saved = load_file(str(path / "trainable.safetensors"))
+    """Restore a checkpoint written by :func:`save_checkpoint`; returns its step. Nothing is
+    unpickled; a damaged, truncated or foreign checkpoint raises FileFormatError."""
+    state = ckpt.verify_checkpoint(path)
+    saved = ckpt.load_tensors(path / "trainable.safetensors")
     if set(saved) != set(params):
         extra, missing = sorted(set(saved) - set(params)), sorted(set(params) - set(saved))
         raise FileFormatError(path, f"trainable parameters differ from this run (unexpected {extra[:3]}, "
@@ -169,12 +191,21 @@ def load_checkpoint(path: Path, accelerator, params: dict, optimizer, lr_schedul
                 raise FileFormatError(path, f"parameter {k} has shape {tuple(saved[k].shape)}, expected "
                                             f"{tuple(p.shape)} (another preset?)")
             p.copy_(saved[k].to(p))
-    optimizer.load_state_dict(torch.load(path / "optimizer.pt", weights_only=False))
-    lr_scheduler.load_state_dict(torch.load(path / "scheduler.pt", weights_only=False))
-    rng = path / f"rng_{accelerator.process_index}.pt"
-    if rng.is_file():
-        _set_rng_state(torch.load(rng, weights_only=False))
-    return int(json.loads(state_path.read_text())["step"])
+    legacy = not (path / "optimizer.json").is_file()
+    opt = _legacy_state(path, "optimizer") if legacy else ckpt.load_state(path, "optimizer")
+    sched = _legacy_state(path, "scheduler") if legacy else ckpt.load_state(path, "scheduler")
+    try:
+        optimizer.load_state_dict(opt)
+        lr_scheduler.load_state_dict(sched)
+    except (KeyError, ValueError, TypeError, IndexError, RuntimeError) as exc:
+        raise FileFormatError(path, f"optimizer or scheduler state does not fit this run ({type(exc).__name__}: "
+                                    f"{' '.join(str(exc).split())[:160]})") from exc
+    name = f"rng_{accelerator.process_index}"
+    if (path / f"{name}.json").is_file():
+        _set_rng_state(ckpt.load_state(path, name))
+    elif (path / f"{name}.pt").is_file():
+        _set_rng_state(_legacy_state(path, name))
+    return int(state["step"])
 
 
 def lr_factor(config: TrainConfig):
@@ -194,14 +225,21 @@ def lr_factor(config: TrainConfig):
 
 
 def find_resume(config: TrainConfig) -> Path | None:
+    """The checkpoint to resume from: ``resume="latest"`` = the newest *complete* checkpoint of
+    ``output_dir`` (newer incomplete ones are reported on stderr and passed over; none = start
+    anew); a path must be a complete checkpoint."""
     if config.resume is None:
         return None
     if config.resume == "latest":
-        ckpts = sorted(Path(config.output_dir).glob("checkpoint-*"), key=lambda p: int(p.name.split("-")[1]))
-        return ckpts[-1] if ckpts else None
+        found, passed = ckpt.find_complete(Path(config.output_dir))
+        for why in passed:
+            print(f"train: --resume latest: skipping incomplete {why}", file=sys.stderr)
+        if passed:
+            print(f"train: resuming from {found.name if found else 'scratch (no complete checkpoint)'}",
+                  file=sys.stderr)
+        return found
     path = Path(config.resume)
-    if not path.is_dir():
-        raise FileFormatError(path, "resume checkpoint not found")
+    ckpt.verify_checkpoint(path)
     return path
 
 
@@ -257,8 +295,8 @@ def train(config: TrainConfig, progress: bool = True) -> dict:
         step = load_checkpoint(resume, accelerator, params, optimizer, lr_scheduler)
         logger.info("resumed from %s at step %d", resume, step)
     if accelerator.is_main_process:
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "train_config.json").write_text(json.dumps(config.to_dict(), indent=2))
+        ckpt.remove_partial(out)
+        atomic_write_json(out / "train_config.json", config.to_dict())
     batches_per_epoch = len(loader)
     micro = step * config.gradient_accumulation
     epoch, skip = divmod(micro, batches_per_epoch)
@@ -319,8 +357,9 @@ def train(config: TrainConfig, progress: bool = True) -> dict:
     final = out / "final"
     if accelerator.is_main_process:
         include_backbone = config.trainable == "all" or preset.hf_repo is None
-        model.save_pretrained(final, include_backbone=include_backbone and config.lora_rank == 0,
-                              extra={"train": {"steps": step, "config": config.to_dict()}})
+        with atomic_directory(final, overwrite=True) as tmp:  # a crash never leaves a half-written final/
+            model.save_pretrained(tmp, include_backbone=include_backbone and config.lora_rank == 0,
+                                  extra={"train": {"steps": step, "config": config.to_dict()}})
     accelerator.wait_for_everyone()
     return {"steps": step, "loss": last_loss, "seconds": time.time() - t_start, "output_dir": str(out),
             "final": str(final), "log": str(log_path), "stopped_early": stopped_early}
@@ -329,6 +368,5 @@ def train(config: TrainConfig, progress: bool = True) -> dict:
 def _prune(out: Path, keep: int, accelerator) -> None:
     if not accelerator.is_main_process or keep <= 0:
         return
-    ckpts = sorted(out.glob("checkpoint-*"), key=lambda p: int(p.name.split("-")[1]))
-    for old in ckpts[:-keep]:
+    for old in ckpt.checkpoints(out)[:-keep]:
         shutil.rmtree(old, ignore_errors=True)
