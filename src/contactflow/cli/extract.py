@@ -27,12 +27,24 @@ def register(subparsers) -> None:
                    help="built-in backends: the dataset's own masks/boxes, or classical geometry")
     p.add_argument("--nouns", default="auto", choices=("auto", "spacy", "builtin"), help="noun extractor")
     p.add_argument("--camera", default=None, help="camera name (default: the first static camera)")
+    p.add_argument("--allow-skips", action="store_true",
+                   help="exit 0 even when episodes were skipped (unreadable input, no calibration ...); without it "
+                        "the run still finishes, lists every skipped episode with its reason and exits 3")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    import sys
+
+    from contactflow.core.errors import ValidationError
+    from contactflow.extract.robot import RobotExtractionConfig
+    from contactflow.extract.runner import ExtractJob, run_extraction
+
+    if not 1 <= args.workers <= 256:
+        raise ValidationError("--workers", "1 to 256 worker processes", repr(args.workers))
+
     job = ExtractJob(args.dataset, args.out, args.backends, RobotExtractionConfig(camera=args.camera),
                      args.score, args.nouns)
     summary = run_extraction(job, workers=args.workers, ray_address=args.ray_address, resume=args.resume,
@@ -46,9 +58,22 @@ def run(args: argparse.Namespace) -> int:
               f"({summary['processed_now']} processed now, {summary['wall_seconds']:.1f} s) -> {args.out}")
         for k, v in summary["not_done"].items():
             print(f"  {k}: {v}")
+        for item in summary["redone"][:50]:
+            print(f"  redone {item['id']}: {item['why']}")
+        for item in summary["items"][:50]:
+            print(f"  {item['status']} {item['id']}: {item['reason']}: {item['detail']}")
+        if len(summary["items"]) > 50:
+            print(f"  ... {len(summary['items']) - 50} more in {args.out}/manifest.jsonl")
         for emb, s in summary.get("score", {}).items():
             print(f"  score[{emb}]: F1@1cm {s.get('f1_at_1cm', 0):.3f}  F1@5mm {s.get('f1_at_5mm', 0):.3f}  "
                   f"onset |err| {s.get('onset_frame_error_abs_mean')}  release |err| "
                   f"{s.get('release_frame_error_abs_mean')}  disp err {s.get('displacement_error_mm')} mm "
                   f"({s['episodes']} episodes)")
-    return 0 if summary["status"].get("failed", 0) == 0 else 1
+    if summary["status"].get("failed", 0):
+        return 1
+    skipped = summary["status"].get("skipped", 0)
+    if skipped and not args.allow_skips:
+        print(f"contactflow extract: {skipped} episode(s) skipped (listed above, reasons in {args.out}/manifest.jsonl); "
+              "exit 3 (pass --allow-skips to accept a partial dataset)", file=sys.stderr)
+        return 3
+    return 0

@@ -5,6 +5,7 @@ ground-truth contact)."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import time
@@ -16,6 +17,10 @@ from contactflow.core.errors import ValidationError
 from contactflow.data.lerobot import LeRobotWriter
 from contactflow.sim.batch import simulate_many, summarize
 from contactflow.sim.config import FAILURE_MODES, SimConfig
+
+
+MAX_EPISODES = 1_000_000
+MAX_WORKERS = 256
 
 
 def register(subparsers) -> None:
@@ -36,7 +41,7 @@ def register(subparsers) -> None:
     p.add_argument("--width", type=int, default=320, help="image width in pixels")
     p.add_argument("--height", type=int, default=240, help="image height in pixels")
     p.add_argument("--fps", type=float, default=8.0, help="recorded frames per second")
-    p.add_argument("--frames", type=int, default=None, help="exact frames per episode (phases are rescaled)")
+    p.add_argument("--frames", type=int, default=None, help="exact frames per episode (phases are rescaled; 2 to 10,000)")
     p.add_argument("--distractors", type=int, nargs=2, default=(0, 2), metavar=("MIN", "MAX"),
                    help="number of distractor objects, drawn uniformly")
     p.add_argument("--cameras", type=int, default=1, help="static exterior cameras per episode")
@@ -60,15 +65,24 @@ def build_config(args: argparse.Namespace):
 def run(args: argparse.Namespace) -> int:
     if args.episodes < 1:
         raise ValidationError("--episodes", "a positive number of episodes", repr(args.episodes))
-    if args.workers < 1:
-        raise ValidationError("--workers", "a positive number of worker processes", repr(args.workers))
+    if args.episodes > MAX_EPISODES:
+        raise ValidationError("--episodes", f"at most {MAX_EPISODES:,} episodes per run", repr(args.episodes))
+    if not 1 <= args.workers <= MAX_WORKERS:
+        raise ValidationError("--workers", f"1 to {MAX_WORKERS} worker processes", repr(args.workers))
+    if not 0 <= args.seed < 2**63:
+        raise ValidationError("--seed", "an integer in [0, 2**63)", repr(args.seed))
     config = build_config(args)
     start = time.perf_counter()
     meta, frames = [], 0
     # the writer is opened first, so an unwritable --out fails before any simulation
-    with LeRobotWriter(args.out, fps=config.fps, robot_type=config.embodiment, overwrite=args.overwrite) as writer:
+    with contextlib.ExitStack() as stack:
+        writer = stack.enter_context(LeRobotWriter(args.out, fps=config.fps, robot_type=config.embodiment,
+                                                   overwrite=args.overwrite))
         bar = tqdm(total=args.episodes, desc="simulate", unit="ep", file=sys.stderr, disable=None)
-        for ep in simulate_many(config, args.episodes, args.seed, args.workers):
+        # closing: an interruption stops the worker pool at once (no orphans, nothing left running)
+        episodes = stack.enter_context(contextlib.closing(simulate_many(config, args.episodes, args.seed,
+                                                                        args.workers)))
+        for ep in episodes:
             writer.add_episode(ep)
             meta.append({"success": ep.success, "failure_mode": ep.metadata["failure_mode"]})
             frames += ep.num_frames

@@ -10,12 +10,21 @@ whose files were written but whose record was not appended is redone (its files 
 atomically). Records with ``status`` ``done``, ``skipped`` (a bad episode, with its reason) or
 ``rejected`` (by the interaction filter) are final; ``failed`` (an unexpected error, or a worker
 process that died) is retried by the next resume.
+
+Resume verifies instead of trusting the manifest: every record carries the dataset's fingerprint
+(:func:`dataset_fingerprint`: SHA-256 of its ``meta/`` files, sidecar index and episode ids) and
+the SHA-256 of each output file. A resume refuses an ``out`` made from another dataset, and redoes
+an episode whose output file is missing or changed, whose record predates these checks, or that
+was skipped as ``unreadable`` (its file may have been restored). ``<out>/.contactflow.lock``
+refuses a second concurrent writer. Worker processes die with the parent (``core.workers``).
 """
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import multiprocessing
+import os
 import time
 import traceback
 from collections import Counter
@@ -25,19 +34,17 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from tqdm import tqdm
-
 from contactflow.core.atomic import Manifest
-from contactflow.core.errors import ContactFlowError, ValidationError, require
-from contactflow.data.lerobot import LeRobotDataset
-from contactflow.extract.robot import EpisodeSkipped, RobotBackends, extract_robot_episode
-from contactflow.extract.robot.output import write_outputs
-from contactflow.extract.score import aggregate_scores, score_flow
+from contactflow.core.errors import ContactFlowError, FileFormatError, MissingDependencyError, ValidationError, redact
+from contactflow.core.locking import OutputLock
+from contactflow.core.workers import kill_workers, worker_initializer
 
 logger = logging.getLogger(__name__)
 
 MANIFEST = "manifest.jsonl"
 FINAL_STATUSES = ("done", "skipped", "rejected")
+RETRIED_REASONS = ("unreadable",)
+"""Skip reasons that a resume retries (the input may have been repaired since)."""
 
 
 @dataclass(frozen=True)
@@ -62,7 +69,26 @@ class ExtractJob:
 
 
 def extract_one(job: ExtractJob, index: int) -> dict:
-    """Process one episode (runs in a worker); never raises for a bad episode."""
+    """Process one episode (runs in a worker); never raises for a bad episode. The record holds
+    the SHA-256 of each output file (``checksums``)."""
+    rec = _extract_one(job, index)
+    try:
+        rec["checksums"] = {k: file_sha256(p) for k, p in (rec.get("outputs") or {}).items()}
+    except OSError as exc:  # an output vanished right after writing: the record must not claim it
+        rec.update(status="failed", reason="output_unreadable", detail=str(exc)[:500])
+    return rec
+
+
+def _skip_code(exc: Exception) -> str:
+    msg = str(exc).lower()
+    missing = any(w in msg for w in ("not found", "no calibration", "missing", "uncalibrated"))
+    return "missing_calibration" if "calibrat" in msg and missing else "unreadable"
+
+
+def _extract_one(job: ExtractJob, index: int) -> dict:
+    from contactflow.extract.robot import EpisodeSkipped, RobotBackends, extract_robot_episode
+    from contactflow.extract.robot.output import write_outputs
+
     t0 = time.perf_counter()
     rec: dict = {"index": int(index)}
     try:
@@ -71,7 +97,7 @@ def extract_one(job: ExtractJob, index: int) -> dict:
         try:
             episode = ds.load_episode(index)
         except ContactFlowError as exc:
-            code = "missing_calibration" if "calibrat" in str(exc).lower() else "unreadable"
+            code = _skip_code(exc)
             return rec | {"status": "skipped", "reason": code, "detail": str(exc), "seconds": time.perf_counter() - t0}
         rec["embodiment"] = episode.robot.embodiment if episode.robot is not None else None
         rec["frames"] = episode.num_frames
@@ -83,6 +109,9 @@ def extract_one(job: ExtractJob, index: int) -> dict:
             job.backends, episode, getattr(job.config, "camera", None), job.nouns)
         try:
             res = extract_robot_episode(episode, job.config, backends, dataset_root=job.dataset)
+        except FileFormatError as exc:  # frames are read lazily: a damaged depth/segmentation file shows here
+            return rec | {"status": "skipped", "reason": "unreadable", "detail": str(exc),
+                          "seconds": time.perf_counter() - t0}
         except EpisodeSkipped as exc:
             qc = {"episode_id": episode.episode_id, "status": "skipped", "reason": exc.code, "detail": exc.detail}
             rec["outputs"] = write_outputs(job.out, episode.episode_id, None, None, qc)
@@ -119,6 +148,43 @@ def _dataset(root: str):
     return _DATASETS[root]
 
 
+def file_sha256(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def dataset_fingerprint(root: str | Path, episode_ids) -> str:
+    """SHA-256 over a dataset's metadata (every file under ``meta/``, the sidecar index) and its
+    episode ids: what identifies "the same dataset" on resume (the bulk data is not hashed)."""
+    root = Path(root)
+    h = hashlib.sha256()
+    files = sorted(p for p in (root / "meta").rglob("*") if p.is_file())
+    files += [p for p in (root / "contactflow" / "dataset.json",) if p.is_file()]
+    for p in files:
+        h.update(str(p.relative_to(root)).encode() + b"\0")
+        h.update(file_sha256(p).encode())
+    h.update("\n".join(map(str, episode_ids)).encode())
+    return h.hexdigest()
+
+
+def _stale(rec: dict, fingerprint: str) -> str | None:
+    """Why a finished record must be redone, or None when its outputs check out."""
+    if rec.get("dataset") != fingerprint:
+        return "the record has no dataset fingerprint (an older run): redone to verify"
+    if rec.get("status") == "skipped" and rec.get("reason") in RETRIED_REASONS:
+        return f"skipped as {rec['reason']} before: retried"
+    sums = rec.get("checksums") or {}
+    for kind, path in (rec.get("outputs") or {}).items():
+        if not Path(path).is_file():
+            return f"{kind} file {path} is missing"
+        if kind not in sums or file_sha256(path) != sums[kind]:
+            return f"{kind} file {path} changed since it was written"
+    return None
+
+
 @dataclass
 class RunSummary:
     """The outcome of a run (JSON-serializable through ``to_dict``)."""
@@ -127,6 +193,8 @@ class RunSummary:
     processed_now: int
     records: list[dict] = field(default_factory=list)
     seconds: float = 0.0
+    redone: list[dict] = field(default_factory=list)
+    """Episodes a resume redid although a record said finished: ``{"id", "why"}``."""
 
     def to_dict(self) -> dict:
         final = {}
@@ -140,7 +208,12 @@ class RunSummary:
         out = {"episodes": self.episodes, "processed_now": self.processed_now, "status": dict(status),
                "not_done": dict(reasons), "frames_done": frames, "wall_seconds": round(self.seconds, 3),
                "worker_frames_per_second": round(frames / work, 2) if work else None,
-               "noun_extractors": sorted({r["noun_extractor"] for r in recs if r.get("noun_extractor")})}
+               "noun_extractors": sorted({r["noun_extractor"] for r in recs if r.get("noun_extractor")}),
+               # one entry per episode that is not done, with the reason: the per-item report
+               "items": [{"id": r["id"], "status": r["status"], "reason": r.get("reason"),
+                          "detail": redact(" ".join(str(r.get("detail", "")).split()))[:300]}
+                         for r in recs if r["status"] != "done"],
+               "redone": list(self.redone)}
         scored = [r for r in recs if r.get("score")]
         if scored:
             by = {}
@@ -171,41 +244,65 @@ def run_extraction(job: ExtractJob, workers: int = 1, ray_address: str | None = 
     """
     t0 = time.perf_counter()
     out = Path(job.out)
-    manifest = Manifest(out / MANIFEST)
-    if manifest.path.exists() and not resume:
-        raise ValidationError("--out", "a new folder, or --resume to continue the run in it",
-                              f"{out} already holds a manifest of a previous run")
-    out.mkdir(parents=True, exist_ok=True)
-    ds = _dataset(job.dataset)
+    if out.exists() and not out.is_dir():
+        raise ValidationError("--out", "a folder (it is created when missing)", f"{out} is a file")
+    ds = _dataset(job.dataset)  # an unreadable dataset fails before anything is written
     ids = ds.episode_ids
-    records = manifest.records()
-    finished = {r["id"] for r in records if r.get("status") in FINAL_STATUSES}
-    todo = [i for i, e in enumerate(ids) if e not in finished]
-    bar = None
-    if progress:
-        bar = tqdm(total=len(ids), initial=len(ids) - len(todo), desc="extracting", unit="episode")
+    fingerprint = dataset_fingerprint(job.dataset, ids)
+    with OutputLock(out, "--out"):
+        manifest = Manifest(out / MANIFEST)
+        if manifest.path.exists() and not resume:
+            raise ValidationError("--out", "a new folder, or --resume to continue the run in it",
+                                  f"{out} already holds a manifest of a previous run")
+        records = manifest.records()
+        foreign = next((r for r in records if r.get("dataset") not in (None, fingerprint)), None)
+        if foreign is not None:
+            raise ValidationError("--out", f"the output of {job.dataset} (dataset fingerprint {fingerprint[:12]})",
+                                  f"outputs of another dataset (fingerprint {foreign['dataset'][:12]}, from "
+                                  f"{foreign.get('dataset_path', '?')}); use another --out")
+        last = {}
+        for r in records:
+            last[r.get("id")] = r
+        redone, finished = [], set()
+        for eid, r in last.items():
+            if r.get("status") not in FINAL_STATUSES:
+                continue
+            why = _stale(r, fingerprint)
+            if why is None:
+                finished.add(eid)
+            else:
+                redone.append({"id": eid, "why": why})
+        todo = [i for i, e in enumerate(ids) if e not in finished]
+        bar = None
+        if progress:
+            from tqdm import tqdm
 
-    def accept(rec: dict):
-        manifest.add(rec)
-        records.append(rec)
-        if on_record is not None:
-            on_record(rec)
-        if bar is not None:
-            bar.update(1)
-            bar.set_postfix_str(f'{rec["id"]}: {rec["status"]}')
+            bar = tqdm(total=len(ids), initial=len(ids) - len(todo), desc="extracting", unit="episode")
 
-    try:
-        if ray_address:
-            _run_ray(job, todo, ray_address, workers, accept)
-        elif workers <= 1:
-            for i in todo:
-                accept(extract_one(job, i))
-        else:
-            _run_pool(job, todo, workers, max_pool_restarts, accept)
-    finally:
-        if bar is not None:
-            bar.close()
-    return RunSummary(len(ids), len(todo), records, time.perf_counter() - t0)
+        def accept(rec: dict):
+            rec["dataset"] = fingerprint
+            rec["dataset_path"] = str(job.dataset)
+            manifest.add(rec)
+            records.append(rec)
+            if on_record is not None:
+                on_record(rec)
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix_str(f'{rec["id"]}: {rec["status"]}')
+
+        try:
+            if ray_address:
+                _run_ray(job, todo, ray_address, workers, accept)
+            elif workers <= 1:
+                for i in todo:
+                    accept(extract_one(job, i))
+            else:
+                _run_pool(job, todo, workers, max_pool_restarts, accept)
+        finally:
+            if bar is not None:
+                bar.close()
+    current = [r for r in records if r.get("id") in set(ids)]
+    return RunSummary(len(ids), len(todo), current, time.perf_counter() - t0, redone)
 
 
 def _mp_context():
@@ -216,13 +313,37 @@ def _mp_context():
     return multiprocessing.get_context("spawn")
 
 
+def _pool(workers: int) -> ProcessPoolExecutor:
+    """A process pool whose workers die with this process (kill -9 included)."""
+    return ProcessPoolExecutor(max_workers=workers, mp_context=_mp_context(), initializer=worker_initializer,
+                               initargs=(os.getpid(),))
+
+
+class _killed_on_interrupt:
+    """On any exception (Ctrl-C, SIGTERM, an error) kill the pool's workers instead of waiting."""
+
+    def __init__(self, pool):
+        self.pool = pool
+
+    def __enter__(self):
+        return self.pool
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is not None:
+            kill_workers(self.pool)
+        return False
+
+
 def _run_alone(job: ExtractJob, i: int) -> dict | None:
     """Run one episode in a fresh one-process pool; None when that process dies."""
-    with ProcessPoolExecutor(max_workers=1, mp_context=_mp_context()) as pool:
+    with _pool(1) as pool:
         try:
             return pool.submit(extract_one, job, i).result()
         except BrokenProcessPool:
             return None
+        except BaseException:
+            kill_workers(pool)  # interrupted: never wait for the episode in flight
+            raise
 
 
 def _run_pool(job: ExtractJob, todo: list[int], workers: int, max_restarts: int, accept) -> None:
@@ -233,7 +354,7 @@ def _run_pool(job: ExtractJob, todo: list[int], workers: int, max_restarts: int,
     restarts = 0
     while pending:
         suspects: list[int] = []
-        with ProcessPoolExecutor(max_workers=workers, mp_context=_mp_context()) as pool:
+        with _pool(workers) as pool, _killed_on_interrupt(pool):
             futures = {}
             queue = list(pending)
 
@@ -277,10 +398,21 @@ def _run_ray(job: ExtractJob, todo: list[int], address: str, workers: int, accep
     ray = require("ray", "distributed", "running extraction on Ray")
     started = False
     if not ray.is_initialized():
-        if address == "local":
-            ray.init(num_cpus=max(1, workers), include_dashboard=False, log_to_driver=False)
-        else:
-            ray.init(address=address, include_dashboard=False, log_to_driver=False)
+        if address.startswith("ray://"):
+            try:
+                import grpc  # noqa: F401  (ray[client] brings it)
+                import ray.util.client  # noqa: F401
+            except ImportError as exc:
+                raise MissingDependencyError("ray[client]", "distributed",
+                                             f"connecting to {redact(address)} (a ray:// address)") from exc
+        try:
+            if address == "local":
+                ray.init(num_cpus=max(1, workers), include_dashboard=False, log_to_driver=False)
+            else:
+                ray.init(address=address, include_dashboard=False, log_to_driver=False)
+        except (ConnectionError, RuntimeError, ValueError, ImportError, OSError) as exc:
+            raise ContactFlowError(f"--ray-address {redact(address)}: cannot start or reach Ray "
+                                   f"({type(exc).__name__}: {redact(' '.join(str(exc).split()))[:300]})") from exc
         started = True
     try:
         task = ray.remote(num_cpus=1, max_retries=1)(extract_one)

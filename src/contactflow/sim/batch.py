@@ -4,10 +4,12 @@ and yields them in index order, so a run is identical for a given seed whatever 
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 from collections import Counter
 from collections.abc import Iterator
 
 from contactflow.core.errors import ValidationError
+from contactflow.core.workers import kill_workers, worker_initializer
 from contactflow.data.episode import Episode
 from contactflow.sim.config import SimConfig
 from contactflow.sim.runner import episode_seed, simulate_episode
@@ -43,10 +45,18 @@ def simulate_many(config: SimConfig, num_episodes: int, seed: int = 0, workers: 
         for job in jobs:
             yield _simulate_indexed(job)
         return
-    # spawn: workers start clean (no inherited pybullet client or torch threads)
+    # spawn: workers start clean (no inherited pybullet client or torch threads); they die with
+    # this process (kill -9 included), and an interruption or a closed generator kills them at once
     ctx = mp.get_context("spawn")
-    with ctx.Pool(processes=int(min(workers, num_episodes))) as pool:
+    pool = ctx.Pool(processes=int(min(workers, num_episodes)), initializer=worker_initializer,
+                    initargs=(os.getpid(),))
+    try:
         yield from pool.imap(_simulate_indexed, jobs, chunksize=1)
+    except BaseException:  # an error, Ctrl-C / SIGTERM, or the consumer closed the generator
+        kill_workers(pool)
+        raise
+    pool.close()
+    pool.join()
 
 
 def summarize(episodes_meta: list[dict], frames: int, seconds: float) -> dict:

@@ -14,6 +14,9 @@ FAILURE_MODES = ("missed_grasp", "dropped", "knocked_over")
 """Scripted failures: a grasp offset that closes beside the object; a weak grasp that loses the
 object in transit; an approach that sweeps through the object and knocks it over."""
 
+MAX_FRAMES = 10_000
+"""The longest episode simulated (frames): a bound on memory and time (10,000 frames = 21 min at 8 fps)."""
+
 
 def _check_range(name: str, rng: tuple[float, float], lo: float | None = None, hi: float | None = None):
     if len(rng) != 2 or not rng[0] <= rng[1]:
@@ -230,10 +233,14 @@ class SimConfig:
             raise ValidationError("fps", f"a frame rate in (0, physics_hz={self.physics_hz}]", repr(self.fps))
         if not 0 < self.control_hz <= self.physics_hz:
             raise ValidationError("control_hz", f"a rate in (0, physics_hz={self.physics_hz}]", repr(self.control_hz))
-        if self.num_frames is not None and (int(self.num_frames) != self.num_frames or self.num_frames < 2):
-            raise ValidationError("num_frames", "None or an integer >= 2", repr(self.num_frames))
-        if self.num_exterior_cameras < 1:
-            raise ValidationError("num_exterior_cameras", "at least 1", repr(self.num_exterior_cameras))
+        if self.num_frames is not None and (int(self.num_frames) != self.num_frames
+                                            or not 2 <= self.num_frames <= MAX_FRAMES):
+            raise ValidationError("num_frames", f"None or an integer in [2, {MAX_FRAMES}]", repr(self.num_frames))
+        if not 1 <= self.num_exterior_cameras <= 8:
+            raise ValidationError("num_exterior_cameras", "1 to 8", repr(self.num_exterior_cameras))
+        if self.frame_count > MAX_FRAMES:
+            raise ValidationError("episode length", f"at most {MAX_FRAMES} frames (fps x phase durations)",
+                                  f"{self.frame_count} frames")
         lo, hi = self.distractors
         if not 0 <= lo <= hi <= 6:
             raise ValidationError("distractors", "(min, max) with 0 <= min <= max <= 6", repr(self.distractors))
