@@ -32,11 +32,29 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
+    from pathlib import Path
+
+    from contactflow.core.errors import ValidationError
+    from contactflow.demo.run import MODELS_DIR
+    from contactflow.evaluation.paper_table import run_benchmark
+    from contactflow.metrics.evaluate import parse_metrics
+
+    from contactflow.cli import _checks as C
+
+    C.int_in("--steps", args.steps, 1, 10_000)
+    C.seed("--seed", args.seed)
+    C.int_in("--start", args.start, 0)
+    C.clip_frames("--frames", args.frames, allow_none=False)
     models = {}
     for spec in args.model:
         if "=" not in spec:
             raise ValidationError("--model", "NAME=CHECKPOINT", repr(spec))
         name, path = spec.split("=", 1)
+        if not name.strip() or not path.strip():
+            raise ValidationError("--model", "NAME=CHECKPOINT with a non-empty name and checkpoint", repr(spec))
+        if name in models:
+            raise ValidationError("--model", "distinct model names (each is a row of the table)",
+                                  f"{name!r} given twice")
         models[name] = path if Path(path).is_dir() else str(MODELS_DIR / path)
     result = run_benchmark(models, args.dataset, args.out, steps=args.steps, seed=args.seed,
                            metrics=parse_metrics(args.metrics), start=args.start, num_frames=args.frames,

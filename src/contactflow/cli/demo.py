@@ -26,6 +26,13 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
+    from contactflow.cli import _checks as C
+    from contactflow.demo import DemoConfig, run_demo
+
+    C.seed("--seed", args.seed)
+    C.int_in("--episodes", args.episodes, 1, 100_000, allow_none=True)
+    C.int_in("--steps", args.steps, 1, 10_000, allow_none=True)
+
     config = DemoConfig(out=args.out, quick=args.quick, seed=args.seed, episodes_per_embodiment=args.episodes,
                         imagine_steps=args.steps, progress=not args.no_progress,
                         **({"decodes": tuple(args.decode)} if args.decode else {}))

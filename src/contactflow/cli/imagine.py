@@ -64,27 +64,49 @@ def load_world_model(spec: str, preset: str | None = None, base: str | None = No
 
 
 def run(args) -> int:
+    import numpy as np
+    import torch
+
+    from contactflow.core.errors import ValidationError
+    from contactflow.core.io import load_flow
+    from contactflow.core.video import write_video
+    from contactflow.core.viz import overlay, side_by_side
+    from contactflow.model.dataset import resize_crop_rgb, resize_plan
+
+    from contactflow.cli import _checks as C
+
+    C.int_in("--steps", args.steps, 1, 10_000)
+    C.finite("--guidance", args.guidance, 0.0, 100.0)
+    C.seed("--seed", args.seed)
+    C.int_in("--splat-radius", args.splat_radius, 0, 64)
+    C.int_in("--start", args.start, 0)
+    C.clip_frames("--frames", args.frames)
     torch.set_num_threads(1)
     model = load_world_model(args.model, args.preset, args.base)
     preset = model.preset
     H, W = preset.height, preset.width
-    num_frames = args.frames or preset.num_frames
+    num_frames = args.frames if args.frames is not None else preset.num_frames
     real = None
     src = Path(args.first_frame)
     if src.is_dir():
         ds = LeRobotDataset(src)
-        episode = ds.load_episode(int(args.episode) if (args.episode or "0").isdigit() else args.episode)
+        episode = ds.load_episode(C.episode_key(ds, args.episode))
         stream = episode.camera_stream(args.camera)
+        if args.start >= len(stream.rgb):
+            raise ValidationError("--start", f"a frame index below the episode's {len(stream.rgb)} frames",
+                                  str(args.start))
         camera, first_src = stream.camera, np.asarray(stream.rgb[args.start])
         end = min(len(stream.rgb), args.start + num_frames)
         real_src = [np.asarray(stream.rgb[t]) for t in range(args.start, end)]
         flow = load_flow(args.flow) if args.flow else episode.ground_truth.get("contact_patch")
         if flow is None:
             raise ValidationError("--flow", "a flow file (the episode has no ground-truth contact_patch)", "none")
+        if args.flow:
+            C.same_camera(flow.camera, camera, args.flow)
     else:
         if not args.flow:
             raise ValidationError("--flow", "a .cflow.safetensors file for an image first frame", "none")
-        first_src = np.asarray(Image.open(src).convert("RGB"))
+        first_src = C.open_image(src, "--first-frame")
         flow = load_flow(args.flow)
         camera, real_src = flow.camera, None
         if camera is None:
@@ -101,6 +123,8 @@ def run(args) -> int:
     video = model.imagine(first, flow, prompt=args.prompt, steps=args.steps, guidance=args.guidance, seed=args.seed,
                           camera=cam, splat_radius=args.splat_radius, decode=args.decode)
     out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ValidationError("--out", "an output folder", f"{out} is a file")
     out.mkdir(parents=True, exist_ok=True)
     fps = flow.fps
     write_video(out / "imagined.mp4", video, fps)
@@ -113,6 +137,8 @@ def run(args) -> int:
     summary = {"imagined": str(out / "imagined.mp4"), "side_by_side": str(out / "side_by_side.mp4"),
                "frames": int(video.shape[0]), "height": H, "width": W, "preset": preset.name,
                "steps": args.steps, "guidance": args.guidance, "seed": args.seed, "decode": args.decode}
-    (out / "imagine.json").write_text(json.dumps(summary, indent=2))
+    from contactflow.core.atomic import atomic_write_json
+
+    atomic_write_json(out / "imagine.json", summary)
     print(json.dumps(summary) if args.json else f"wrote {summary['imagined']} and {summary['side_by_side']}")
     return 0

@@ -59,8 +59,9 @@ def dataset_summary(path: Path, episode: str | None) -> dict:
         raise FileFormatError(path, "not a LeRobot dataset folder (no meta/info.json)")
     dataset = _lerobot_dataset_class(path)(path)
     if episode is not None:
-        key = int(episode) if str(episode).isdigit() else episode
-        ep = dataset.load_episode(key)
+        from contactflow.cli._checks import episode_key
+
+        ep = dataset.load_episode(episode_key(dataset, episode))
         return {"kind": "episode", "path": str(path), **ep.summary()}
     ids = [str(i) for i in dataset.episode_ids]
     out = {"kind": "dataset", "path": str(path), "episodes": len(dataset), "episode_ids": ids}

@@ -42,7 +42,9 @@ def register(subparsers) -> None:
 
 def _episode_frames(root: Path, episode: str, camera: str | None) -> np.ndarray:
     dataset = _lerobot_dataset_class(root)(root)
-    ep = dataset.load_episode(int(episode) if str(episode).isdigit() else episode)
+    from contactflow.cli._checks import episode_key
+
+    ep = dataset.load_episode(episode_key(dataset, episode))
     return np.asarray(ep.camera_stream(camera).rgb.read_all())
 
 
@@ -53,6 +55,10 @@ def load_background(rgb_path: Path | None, flow, episode: str = "0", camera: str
     if rgb_path is None:
         if flow.camera is None:
             raise ValidationError("camera", "a camera in the flow file to size black frames (or pass --rgb)", "None")
+        from contactflow.cli._checks import check_bytes
+
+        check_bytes("camera", T * flow.camera.height * flow.camera.width * 3.0,
+                    f"black frames at the flow camera's {flow.camera.width}x{flow.camera.height} x {T} frames")
         return np.zeros((T, flow.camera.height, flow.camera.width, 3), np.uint8)
     frames = _episode_frames(rgb_path, episode, camera) if rgb_path.is_dir() else read_video(rgb_path)
     if frames.shape[0] < T:
@@ -62,6 +68,18 @@ def load_background(rgb_path: Path | None, flow, episode: str = "0", camera: str
 
 
 def run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from contactflow.core.io import load_flow
+    from contactflow.core.video import write_gif, write_video
+    from contactflow.core.viz import export_rerun, overlay
+
+    from contactflow.cli import _checks as C
+
+    C.int_in("--splat-radius", args.splat_radius, 0, 64)
+    C.int_in("--trail-length", args.trail_length, 0, 1000)
+    if args.out.is_dir():
+        raise ValidationError("--out", "an .mp4 file path", f"{args.out} is a folder")
     steps = ["load", "draw", "mp4"] + (["gif"] if args.gif else []) + (["rrd"] if args.rrd else [])
     bar = tqdm(total=len(steps), desc="render", unit="step", disable=args.json)
     flow = load_flow(args.flow_file)

@@ -20,7 +20,11 @@ def register(subparsers) -> None:
                               description=__doc__)
     p.add_argument("config", help="preset name (tiny, wan22_ti2v_5b, ...) or a YAML/JSON TrainConfig file")
     p.add_argument("--data", help="LeRobot dataset directory (data.source)")
-    p.add_argument("--flow-dir", help="extraction output with <episode_id>.cflow.safetensors (data.flow_dir)")
+    p.add_argument("--flow-dir", help="folder of <episode_id>.cflow.safetensors contact flows (data.flow_dir): an "
+                                      "extraction's flows/ folder, or the extraction output folder itself")
+    p.add_argument("--allow-skips", action="store_true",
+                   help="train on the episodes that have a contact flow and list the others (default: refuse "
+                        "when an episode's flow is missing, e.g. skipped by the extraction)")
     p.add_argument("--weights", help="Wan diffusers directory or contactflow checkpoint to start from")
     p.add_argument("--output", help="output directory (output_dir)")
     p.add_argument("--max-steps", type=int)
@@ -76,7 +80,43 @@ def build_config(args):
     config = TrainConfig.from_dict(d)
     if not config.data.source:
         raise ValidationError("data.source", "a LeRobot dataset directory (--data DIR)", "nothing")
+    if config.data.flow_dir:
+        config = _check_flows(config, getattr(args, "allow_skips", False))
     return dataclasses.replace(config)
+
+
+def _check_flows(config, allow_skips: bool):
+    """Resolve ``data.flow_dir`` (an extraction output folder means its ``flows/``) and check that
+    every episode has a flow: missing ones are an error, or with ``--allow-skips`` left out and
+    listed one by one on stderr."""
+    import dataclasses
+    import sys
+    from pathlib import Path
+
+    from contactflow.core.errors import FileFormatError, ValidationError
+    from contactflow.data.lerobot import LeRobotDataset
+
+    flow_dir = Path(config.data.flow_dir)
+    if (flow_dir / "flows").is_dir() and not any(flow_dir.glob("*.cflow.safetensors")):
+        flow_dir = flow_dir / "flows"
+    if not flow_dir.is_dir():
+        raise FileFormatError(flow_dir, "--flow-dir: no such folder")
+    ids = list(LeRobotDataset(config.data.source).episode_ids)
+    wanted = config.data.episodes
+    if wanted is not None:
+        ids = [ids[e] if isinstance(e, int) and 0 <= e < len(ids) else str(e) for e in wanted]
+    missing = [e for e in ids if not (flow_dir / f"{e}.cflow.safetensors").is_file()]
+    if missing and not allow_skips:
+        raise ValidationError("--flow-dir", f"a contact flow for each of the {len(ids)} episodes",
+                              f"{len(missing)} missing ({', '.join(missing[:5])}{' ...' if len(missing) > 5 else ''}; "
+                              "skipped by the extraction? pass --allow-skips to train without them)", flow_dir)
+    for e in missing:
+        print(f"train: skipped episode {e}: no contact flow {flow_dir / (e + '.cflow.safetensors')}", file=sys.stderr)
+    kept = [e for e in ids if e not in missing]
+    if not kept:
+        raise ValidationError("--flow-dir", "at least one episode with a contact flow", "none", flow_dir)
+    data = dataclasses.replace(config.data, flow_dir=str(flow_dir), episodes=kept if missing else config.data.episodes)
+    return dataclasses.replace(config, data=data)
 
 
 def run(args) -> int:
@@ -88,7 +128,19 @@ def run(args) -> int:
         precompute_latents(model, ContactFlowClipDataset(data), args.precompute_latents)
         config = dataclasses.replace(config, data=dataclasses.replace(config.data,
                                                                        latents_dir=args.precompute_latents))
-    summary = train(config, progress=not args.json)
+    import os
+
+    from contactflow.core.locking import OutputLock
+
+    # one writer per output folder (the main process of an `accelerate launch` holds the lock)
+    lock = OutputLock(config.output_dir, "--output") if int(os.environ.get("RANK", "0")) == 0 else None
+    if lock is not None:
+        lock.acquire()
+    try:
+        summary = train(config, progress=not args.json)
+    finally:
+        if lock is not None:
+            lock.release()
     if args.json:
         print(json.dumps(summary))
     else:

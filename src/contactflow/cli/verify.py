@@ -32,6 +32,19 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
+    from dataclasses import replace
+    from pathlib import Path
+
+    from contactflow.demo.config import HELDOUT_SEED_BASE
+    from contactflow.demo.run import MODELS_DIR
+    from contactflow.demo.scenes import demo_sim_config
+    from contactflow.verify.sim import measure_verifier
+
+    from contactflow.cli import _checks as C
+
+    C.int_in("--scenes", args.scenes, 1, 10_000)
+    C.int_in("--steps", args.steps, 1, 10_000)
+    C.seed("--seed", args.seed)
     model = args.model
     if model != "simulator":
         path = Path(model) if Path(model).is_dir() else MODELS_DIR / model

@@ -84,6 +84,8 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         fd, tmp_name = tempfile.mkstemp(prefix=path.name + TMP_MARKER, suffix=path.suffix, dir=path.parent)
     except PermissionError as exc:
         raise OutputError(path, f"no permission to write in {path.parent}") from exc
+    except OSError as exc:  # read-only file system, a pseudo file system, disk full ...
+        raise OutputError(path, f"cannot write in {path.parent}: {exc.strerror or exc}") from exc
     os.close(fd)
     tmp = Path(tmp_name)
     os.chmod(tmp, 0o666 & ~_umask())  # mkstemp creates 0600; give the final file normal permissions
@@ -146,6 +148,8 @@ def begin_directory(path: str | Path) -> Path:
         tmp = Path(tempfile.mkdtemp(prefix=path.name + TMP_MARKER, dir=path.parent))
     except PermissionError as exc:
         raise OutputError(path, f"no permission to write in {path.parent}") from exc
+    except OSError as exc:  # read-only file system, a pseudo file system, disk full ...
+        raise OutputError(path, f"cannot write in {path.parent}: {exc.strerror or exc}") from exc
     os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp creates 0700
     return tmp
 

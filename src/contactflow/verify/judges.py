@@ -25,7 +25,7 @@ import numpy as np
 from PIL import Image
 from scipy import ndimage
 
-from contactflow.core.errors import ContactFlowError, ValidationError, require
+from contactflow.core.errors import ContactFlowError, ValidationError, redact
 from contactflow.core.validate import check_array
 from contactflow.core.video import write_video
 
@@ -148,12 +148,25 @@ class OpenAICompatibleJudge:
         self.transport = transport or self._urllib_transport
 
     def _urllib_transport(self, url: str, headers: dict, payload: dict) -> dict:
+        import urllib.error
+        import urllib.request
+
+        shown = redact(url)
         req = urllib.request.Request(url, data=json.dumps(payload).encode(), headers=headers, method="POST")
         try:
             with urllib.request.urlopen(req, timeout=self.timeout_s) as resp:
-                return json.loads(resp.read().decode())
-        except (urllib.error.URLError, TimeoutError) as exc:
-            raise ContactFlowError(f"judge endpoint {url} unreachable: {exc}") from exc
+                body = resp.read()
+        except urllib.error.HTTPError as exc:
+            raise ContactFlowError(f"judge endpoint {shown} answered HTTP {exc.code} {redact(exc.reason or '')}"
+                                   .strip()) from None
+        except (urllib.error.URLError, TimeoutError, OSError, ValueError) as exc:
+            reason = getattr(exc, "reason", exc)
+            raise ContactFlowError(f"judge endpoint {shown} unreachable: {redact(reason)}") from None
+        try:
+            return json.loads(body.decode())
+        except (UnicodeDecodeError, json.JSONDecodeError):
+            raise ContactFlowError(f"judge endpoint {shown} answered with a body that is not JSON: "
+                                   f"{redact(body[:120].decode(errors='replace'))!r}") from None
 
     def _ask(self, frames: np.ndarray, instruction: str, duration: float) -> str:
         content = [{"type": "text", "text": JUDGE_PROMPT.format(instruction=instruction, n=len(frames),
@@ -167,9 +180,14 @@ class OpenAICompatibleJudge:
                    "messages": [{"role": "user", "content": content}]}
         resp = self.transport(f"{self.base_url}/chat/completions", headers, payload)
         try:
-            return resp["choices"][0]["message"]["content"]
-        except (KeyError, IndexError, TypeError) as exc:
-            raise ContactFlowError(f"unexpected response from {self.base_url}: {str(resp)[:200]}") from exc
+            content = resp["choices"][0]["message"]["content"]
+        except (KeyError, IndexError, TypeError):
+            raise ContactFlowError(f"unexpected response from {redact(self.base_url)}: "
+                                   f"{redact(str(resp)[:200])}") from None
+        if not isinstance(content, str):
+            raise ContactFlowError(f"unexpected response from {redact(self.base_url)}: the message content is "
+                                   f"{type(content).__name__}, not text")
+        return content
 
     def judge(self, video, instruction, fps, context=None) -> Verdict:
         video = check_array("video", video, (None, None, None, 3))
@@ -212,9 +230,9 @@ class GeminiJudge:
         return self._client
 
     def judge(self, video, instruction, fps, context=None) -> Verdict:
-        from google.genai import types  # imported after _get_client checked availability
+        client = self._get_client()  # first: it raises MissingDependencyError without google-genai
+        from google.genai import types
 
-        client = self._get_client()
         video = check_array("video", video, (None, None, None, 3))
         mp4 = _encode_mp4(video, fps)
         prompt = JUDGE_PROMPT.format(instruction=instruction, n=len(video), duration=len(video) / fps)
