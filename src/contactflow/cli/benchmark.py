@@ -34,12 +34,11 @@ def register(subparsers) -> None:
 def run(args) -> int:
     from pathlib import Path
 
+    from contactflow.cli import _checks as C
     from contactflow.core.errors import ValidationError
     from contactflow.demo.run import MODELS_DIR
     from contactflow.evaluation.paper_table import run_benchmark
     from contactflow.metrics.evaluate import parse_metrics
-
-    from contactflow.cli import _checks as C
 
     C.int_in("--steps", args.steps, 1, 10_000)
     C.seed("--seed", args.seed)

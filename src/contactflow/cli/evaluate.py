@@ -72,6 +72,7 @@ def _overlay_videos(names, pred, flows_dir: Path):
 
 
 def run(args: argparse.Namespace) -> int:
+    from contactflow.cli import _checks as C
     from contactflow.metrics.evaluate import (
         METRICS,
         NETWORK_METRICS,
@@ -81,8 +82,6 @@ def run(args: argparse.Namespace) -> int:
         load_extractors,
         parse_metrics,
     )
-
-    from contactflow.cli import _checks as C
 
     C.int_in("--bootstrap", args.bootstrap, 0, 100_000)
     C.int_in("--fvd-frames", args.fvd_frames, 1, 10_000)

@@ -73,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
         return 1
     skipped = summary["status"].get("skipped", 0)
     if skipped and not args.allow_skips:
-        print(f"contactflow extract: {skipped} episode(s) skipped (listed above, reasons in {args.out}/manifest.jsonl); "
-              "exit 3 (pass --allow-skips to accept a partial dataset)", file=sys.stderr)
+        print(f"contactflow extract: {skipped} episode(s) skipped (listed above, reasons in "
+              f"{args.out}/manifest.jsonl); exit 3 (pass --allow-skips to accept a partial dataset)", file=sys.stderr)
         return 3
     return 0

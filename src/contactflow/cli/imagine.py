@@ -67,13 +67,12 @@ def run(args) -> int:
     import numpy as np
     import torch
 
+    from contactflow.cli import _checks as C
     from contactflow.core.errors import ValidationError
     from contactflow.core.io import load_flow
     from contactflow.core.video import write_video
     from contactflow.core.viz import overlay, side_by_side
     from contactflow.model.dataset import resize_crop_rgb, resize_plan
-
-    from contactflow.cli import _checks as C
 
     C.int_in("--steps", args.steps, 1, 10_000)
     C.finite("--guidance", args.guidance, 0.0, 100.0)

@@ -70,11 +70,10 @@ def load_background(rgb_path: Path | None, flow, episode: str = "0", camera: str
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
+    from contactflow.cli import _checks as C
     from contactflow.core.io import load_flow
     from contactflow.core.video import write_gif, write_video
     from contactflow.core.viz import export_rerun, overlay
-
-    from contactflow.cli import _checks as C
 
     C.int_in("--splat-radius", args.splat_radius, 0, 64)
     C.int_in("--trail-length", args.trail_length, 0, 1000)

@@ -18,7 +18,6 @@ from contactflow.data.lerobot import LeRobotWriter
 from contactflow.sim.batch import simulate_many, summarize
 from contactflow.sim.config import FAILURE_MODES, SimConfig
 
-
 MAX_EPISODES = 1_000_000
 MAX_WORKERS = 256
 
@@ -41,7 +40,7 @@ def register(subparsers) -> None:
     p.add_argument("--width", type=int, default=320, help="image width in pixels")
     p.add_argument("--height", type=int, default=240, help="image height in pixels")
     p.add_argument("--fps", type=float, default=8.0, help="recorded frames per second")
-    p.add_argument("--frames", type=int, default=None, help="exact frames per episode (phases are rescaled; 2 to 10,000)")
+    p.add_argument("--frames", type=int, default=None, help="exact frames per episode (phases rescaled; 2 to 10,000)")
     p.add_argument("--distractors", type=int, nargs=2, default=(0, 2), metavar=("MIN", "MAX"),
                    help="number of distractor objects, drawn uniformly")
     p.add_argument("--cameras", type=int, default=1, help="static exterior cameras per episode")

@@ -35,12 +35,11 @@ def run(args) -> int:
     from dataclasses import replace
     from pathlib import Path
 
+    from contactflow.cli import _checks as C
     from contactflow.demo.config import HELDOUT_SEED_BASE
     from contactflow.demo.run import MODELS_DIR
     from contactflow.demo.scenes import demo_sim_config
     from contactflow.verify.sim import measure_verifier
-
-    from contactflow.cli import _checks as C
 
     C.int_in("--scenes", args.scenes, 1, 10_000)
     C.int_in("--steps", args.steps, 1, 10_000)

@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import math
-
 import dataclasses
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -112,8 +111,8 @@ class TrainConfig:
             v = getattr(self, name, 0.0)
             if v is not None and (not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0
                                   or (name == "learning_rate" and v == 0)):
-                raise ValidationError(name, "a finite number > 0" if name == "learning_rate" else "a finite number >= 0",
-                                      repr(v))
+                want = "a finite number > 0" if name == "learning_rate" else "a finite number >= 0"
+                raise ValidationError(name, want, repr(v))
         for name in ("seed", "lora_rank", "num_workers", "warmup_steps", "checkpoint_every", "keep_checkpoints"):
             v = getattr(self, name, 0)
             if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 0
