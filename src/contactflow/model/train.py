@@ -153,14 +153,20 @@ def save_checkpoint(path: Path, accelerator, params: dict, optimizer, lr_schedul
         shutil.rmtree(tmp, ignore_errors=True)
         tmp.mkdir(parents=True)
     accelerator.wait_for_everyone()
-    ckpt.save_state(tmp, f"rng_{accelerator.process_index}", _rng_state())
-    accelerator.wait_for_everyone()
-    if accelerator.is_main_process:
-        save_file({k: v.detach().cpu().contiguous() for k, v in params.items()}, str(tmp / "trainable.safetensors"))
-        ckpt.save_state(tmp, "optimizer", optimizer.state_dict())
-        ckpt.save_state(tmp, "scheduler", lr_scheduler.state_dict())
-        ckpt.write_state(tmp, step, config.to_dict())
-        commit_directory(tmp, path, overwrite=True)
+    try:
+        ckpt.save_state(tmp, f"rng_{accelerator.process_index}", _rng_state())
+        accelerator.wait_for_everyone()
+        if accelerator.is_main_process:
+            save_file({k: v.detach().cpu().contiguous() for k, v in params.items()},
+                      str(tmp / "trainable.safetensors"))
+            ckpt.save_state(tmp, "optimizer", optimizer.state_dict())
+            ckpt.save_state(tmp, "scheduler", lr_scheduler.state_dict())
+            ckpt.write_state(tmp, step, config.to_dict())
+            commit_directory(tmp, path, overwrite=True)
+    except BaseException:  # an error, Ctrl-C or SIGTERM mid-save: no partial folder is left
+        if accelerator.is_main_process:
+            shutil.rmtree(tmp, ignore_errors=True)
+        raise
     accelerator.wait_for_everyone()
 
 
