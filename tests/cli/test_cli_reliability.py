@@ -137,6 +137,13 @@ def _cases(r):
         "demo seed -1": ["demo", "--seed", "-1", "--out", out],
         "demo steps 0": ["demo", "--steps", "0", "--out", out],
         "demo episodes 0": ["demo", "--episodes", "0", "--out", out],
+        "demo-model data episodes 0": ["demo-model", "data", "--out", out, "--episodes", "0"],
+        "demo-model data out is a file": ["demo-model", "data", "--out", a_file, "--episodes", "1"],
+        "preview contact huge width": ["preview", "contact", str(r / "p.png"), "--width", "100000"],
+        "preview contact seed -1": ["preview", "contact", str(r / "p.png"), "--seed", "-1"],
+        "study anticipate missing dataset": ["study", "anticipate", "--dataset", str(r / "nods")],
+        "study invariance missing datasets": ["study", "invariance", "--dataset-a", str(r / "nods"), "--out-a", a_dir,
+                                              "--dataset-b", str(r / "nods"), "--out-b", a_dir],
     }
 
 

@@ -16,11 +16,10 @@ import handmade
 import numpy as np
 import pytest
 
-from contactflow.core.atomic import OutputError
+from contactflow.core.atomic import Manifest, OutputError
 from contactflow.core.errors import ValidationError
 from contactflow.core.io import load_flow
 from contactflow.core.locking import OutputLock
-from contactflow.data.atomic import Manifest
 from contactflow.extract import runner
 from contactflow.extract.runner import ExtractJob, run_extraction
 

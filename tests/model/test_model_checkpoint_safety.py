@@ -15,7 +15,7 @@ import pytest
 import torch
 
 from contactflow.core.errors import FileFormatError
-from contactflow.model import checkpoint as ckpt
+from contactflow.model import train_state as ckpt
 from contactflow.model.configuration_train import TrainConfig
 from contactflow.model.dataset import ClipDataConfig
 from contactflow.model.train import find_resume, train

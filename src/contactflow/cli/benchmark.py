@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from contactflow.cli import _checks as C
 from contactflow.cli.verbs import VERBS
 from contactflow.core.errors import ValidationError
 from contactflow.demo.run import MODELS_DIR
@@ -34,7 +35,6 @@ def register(subparsers) -> None:
 def run(args) -> int:
     from pathlib import Path
 
-    from contactflow.cli import _checks as C
     from contactflow.core.errors import ValidationError
     from contactflow.demo.run import MODELS_DIR
     from contactflow.evaluation.paper_table import run_benchmark

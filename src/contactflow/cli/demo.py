@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+from contactflow.cli import _checks as C
 from contactflow.cli.verbs import VERBS
 from contactflow.demo import DemoConfig, run_demo
 from contactflow.model.configuration_contactflow import DECODE_MODES
@@ -26,7 +27,6 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    from contactflow.cli import _checks as C
     from contactflow.demo import DemoConfig, run_demo
 
     C.seed("--seed", args.seed)

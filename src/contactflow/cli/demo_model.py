@@ -16,6 +16,7 @@ from pathlib import Path
 
 import torch
 
+from contactflow.cli import _checks as C
 from contactflow.cli.verbs import VERBS
 from contactflow.core.errors import ValidationError
 from contactflow.demo.heldout import evaluate_demo, results_table, write_heldout_results
@@ -82,6 +83,8 @@ def register(subparsers) -> None:
 
 
 def run_data(args) -> int:
+    C.int_in("--episodes", args.episodes, 1, 1_000_000)
+    C.seed("--first-seed", args.first_seed)
     print(generate_demo_data(args.out, args.episodes, args.first_seed, progress=not args.no_progress))
     return 0
 
@@ -115,12 +118,18 @@ def run_package(args) -> int:
 
 
 def run_evaluate(args) -> int:
+    C.int_in("--steps", args.steps, 1, 10_000)
+    C.finite("--guidance", args.guidance, 0.0, 100.0)
+    C.int_in("--start", args.start, 0)
+    C.int_in("--strips", args.strips, 0, 1000)
     torch.set_num_threads(args.threads)
     models, sources = {}, {}
     for spec in args.model:
         if "=" not in spec:
             raise ValidationError("--model", "NAME=DIR", repr(spec))
         name, path = spec.split("=", 1)
+        if not name.strip() or name in models:
+            raise ValidationError("--model", "distinct, non-empty NAME=DIR names", repr(spec))
         models[name] = ContactFlowWorldModel.from_pretrained(path)
         sources[name] = checkpoint_control_source(Path(path))
     result = evaluate_demo(models, args.heldout, start=args.start, steps=args.steps, guidance=args.guidance,

@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from contactflow.cli import _checks as C
 from contactflow.cli.verbs import VERBS
 from contactflow.core.errors import ContactFlowError, ValidationError
 
@@ -72,7 +73,6 @@ def _overlay_videos(names, pred, flows_dir: Path):
 
 
 def run(args: argparse.Namespace) -> int:
-    from contactflow.cli import _checks as C
     from contactflow.metrics.evaluate import (
         METRICS,
         NETWORK_METRICS,

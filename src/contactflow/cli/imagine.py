@@ -11,10 +11,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
-import torch
-from PIL import Image
-
+from contactflow.cli import _checks as C
 from contactflow.cli.verbs import VERBS
 from contactflow.core.errors import ValidationError
 from contactflow.core.io import load_flow
@@ -67,7 +64,6 @@ def run(args) -> int:
     import numpy as np
     import torch
 
-    from contactflow.cli import _checks as C
     from contactflow.core.errors import ValidationError
     from contactflow.core.io import load_flow
     from contactflow.core.video import write_video

@@ -7,6 +7,7 @@ import importlib
 import json
 from pathlib import Path
 
+from contactflow.cli import _checks as C
 from contactflow.cli.verbs import VERBS
 from contactflow.core.errors import ContactFlowError, FileFormatError
 from contactflow.core.io import load_flow
@@ -59,9 +60,7 @@ def dataset_summary(path: Path, episode: str | None) -> dict:
         raise FileFormatError(path, "not a LeRobot dataset folder (no meta/info.json)")
     dataset = _lerobot_dataset_class(path)(path)
     if episode is not None:
-        from contactflow.cli._checks import episode_key
-
-        ep = dataset.load_episode(episode_key(dataset, episode))
+        ep = dataset.load_episode(C.episode_key(dataset, episode))
         return {"kind": "episode", "path": str(path), **ep.summary()}
     ids = [str(i) for i in dataset.episode_ids]
     out = {"kind": "dataset", "path": str(path), "episodes": len(dataset), "episode_ids": ids}

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from contactflow.cli.info import _lerobot_dataset_class
+from contactflow.cli import _checks as C
 from contactflow.cli.verbs import VERBS
 from contactflow.core.errors import ValidationError
 from contactflow.core.io import load_flow
@@ -42,9 +42,7 @@ def register(subparsers) -> None:
 
 def _episode_frames(root: Path, episode: str, camera: str | None) -> np.ndarray:
     dataset = _lerobot_dataset_class(root)(root)
-    from contactflow.cli._checks import episode_key
-
-    ep = dataset.load_episode(episode_key(dataset, episode))
+    ep = dataset.load_episode(C.episode_key(dataset, episode))
     return np.asarray(ep.camera_stream(camera).rgb.read_all())
 
 
@@ -55,9 +53,7 @@ def load_background(rgb_path: Path | None, flow, episode: str = "0", camera: str
     if rgb_path is None:
         if flow.camera is None:
             raise ValidationError("camera", "a camera in the flow file to size black frames (or pass --rgb)", "None")
-        from contactflow.cli._checks import check_bytes
-
-        check_bytes("camera", T * flow.camera.height * flow.camera.width * 3.0,
+            C.check_bytes("camera", T * flow.camera.height * flow.camera.width * 3.0,
                     f"black frames at the flow camera's {flow.camera.width}x{flow.camera.height} x {T} frames")
         return np.zeros((T, flow.camera.height, flow.camera.width, 3), np.uint8)
     frames = _episode_frames(rgb_path, episode, camera) if rgb_path.is_dir() else read_video(rgb_path)
@@ -70,7 +66,6 @@ def load_background(rgb_path: Path | None, flow, episode: str = "0", camera: str
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from contactflow.cli import _checks as C
     from contactflow.core.io import load_flow
     from contactflow.core.video import write_gif, write_video
     from contactflow.core.viz import export_rerun, overlay

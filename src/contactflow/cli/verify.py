@@ -7,6 +7,7 @@ import json
 from dataclasses import replace
 from pathlib import Path
 
+from contactflow.cli import _checks as C
 from contactflow.cli.verbs import VERBS
 from contactflow.core.atomic import atomic_write_json
 from contactflow.demo.config import HELDOUT_SEED_BASE
@@ -35,7 +36,6 @@ def run(args) -> int:
     from dataclasses import replace
     from pathlib import Path
 
-    from contactflow.cli import _checks as C
     from contactflow.demo.config import HELDOUT_SEED_BASE
     from contactflow.demo.run import MODELS_DIR
     from contactflow.demo.scenes import demo_sim_config
