@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import imageio.v3 as iio
 
+from contactflow.cli import _checks as C
 from contactflow.cli.verbs import VERBS
 from contactflow.extract.object_pose.preview import refinement_picture
 from contactflow.sim import SimConfig, simulate_episode
@@ -31,6 +32,7 @@ def register(subparsers) -> None:
 
 
 def run_contact(args) -> int:
+    C.seed("--seed", args.seed)
     cfg = SimConfig(embodiment=args.embodiment, objects=(args.object,), width=args.width, height=args.height,
                     force_failure_mode="none", distractors=(1, 1))
     ep = simulate_episode(cfg, args.seed)
@@ -42,6 +44,8 @@ def run_contact(args) -> int:
 
 
 def run_object_pose(args) -> int:
+    C.seed("--seed", args.seed)
+    C.int_in("--zoom", args.zoom, 1, 16)
     ep = simulate_episode(SimConfig(objects=(args.object,), width=320, height=240, num_frames=2, distractors=(0, 0),
                                     failure_rate=0.0), seed=args.seed)
     picture, lines = refinement_picture(ep, args.seed, args.zoom)

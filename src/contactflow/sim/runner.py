@@ -5,8 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from contactflow.core.camera import Camera
-from contactflow.core.errors import MissingDependencyError
+from contactflow.core.errors import MissingDependencyError, ValidationError
 from contactflow.data.episode import Episode
 from contactflow.sim.cameras import (
     RenderSpec,
@@ -50,6 +49,8 @@ def _settled_scene(config: SimConfig, seed: int):
     change never shifts the scene's draws)."""
     import pybullet as p
 
+    if isinstance(seed, bool) or int(seed) != seed or seed < 0:
+        raise ValidationError("seed", "an integer >= 0", repr(seed))
     cid = client()
     seq_scene, seq_camera, seq_task, seq_samples = np.random.SeedSequence(int(seed)).spawn(4)
     scene_rng, cam_rng, task_rng = (np.random.default_rng(s) for s in (seq_scene, seq_camera, seq_task))
