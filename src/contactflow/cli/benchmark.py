@@ -33,13 +33,6 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    from pathlib import Path
-
-    from contactflow.core.errors import ValidationError
-    from contactflow.demo.run import MODELS_DIR
-    from contactflow.evaluation.paper_table import run_benchmark
-    from contactflow.metrics.evaluate import parse_metrics
-
     C.int_in("--steps", args.steps, 1, 10_000)
     C.seed("--seed", args.seed)
     C.int_in("--start", args.start, 0)

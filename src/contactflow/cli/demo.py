@@ -27,8 +27,6 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    from contactflow.demo import DemoConfig, run_demo
-
     C.seed("--seed", args.seed)
     C.int_in("--episodes", args.episodes, 1, 100_000, allow_none=True)
     C.int_in("--steps", args.steps, 1, 10_000, allow_none=True)

@@ -10,6 +10,21 @@ from pathlib import Path
 from contactflow.cli import _checks as C
 from contactflow.cli.verbs import VERBS
 from contactflow.core.errors import ContactFlowError, ValidationError
+from contactflow.core.io import load_flow
+from contactflow.core.viz import overlay
+from contactflow.metrics import weights as W
+from contactflow.metrics.evaluate import (
+    FRAME_METRICS,
+    METRICS,
+    NETWORK_METRICS,
+    EvalConfig,
+    evaluate_clips,
+    load_clip_dirs,
+    load_extractors,
+    parse_metrics,
+)
+from contactflow.report import ClipEntry, write_report
+from contactflow.report.html import SimpleTable
 
 METRIC_WEIGHTS = {"lpips": ("torchvision_alexnet", "lpips_alex_lin"), "fid": ("inception_fid",),
                   "fvd": ("i3d_torchscript",), "dreamsim": ("dreamsim_ensemble",)}
@@ -73,16 +88,6 @@ def _overlay_videos(names, pred, flows_dir: Path):
 
 
 def run(args: argparse.Namespace) -> int:
-    from contactflow.metrics.evaluate import (
-        METRICS,
-        NETWORK_METRICS,
-        EvalConfig,
-        evaluate_clips,
-        load_clip_dirs,
-        load_extractors,
-        parse_metrics,
-    )
-
     C.int_in("--bootstrap", args.bootstrap, 0, 100_000)
     C.int_in("--fvd-frames", args.fvd_frames, 1, 10_000)
     C.finite("--fps", args.fps, 0.1, 1000.0)

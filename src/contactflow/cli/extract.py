@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 
 from contactflow.cli.verbs import VERBS
+from contactflow.core.errors import ValidationError
 from contactflow.extract.robot import RobotExtractionConfig
 from contactflow.extract.runner import ExtractJob, run_extraction
 
@@ -36,12 +38,6 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import sys
-
-    from contactflow.core.errors import ValidationError
-    from contactflow.extract.robot import RobotExtractionConfig
-    from contactflow.extract.runner import ExtractJob, run_extraction
-
     if not 1 <= args.workers <= 256:
         raise ValidationError("--workers", "1 to 256 worker processes", repr(args.workers))
 

@@ -11,6 +11,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
+import torch
+
 from contactflow.cli import _checks as C
 from contactflow.cli.verbs import VERBS
 from contactflow.core.errors import ValidationError
@@ -61,15 +64,6 @@ def load_world_model(spec: str, preset: str | None = None, base: str | None = No
 
 
 def run(args) -> int:
-    import numpy as np
-    import torch
-
-    from contactflow.core.errors import ValidationError
-    from contactflow.core.io import load_flow
-    from contactflow.core.video import write_video
-    from contactflow.core.viz import overlay, side_by_side
-    from contactflow.model.dataset import resize_crop_rgb, resize_plan
-
     C.int_in("--steps", args.steps, 1, 10_000)
     C.finite("--guidance", args.guidance, 0.0, 100.0)
     C.seed("--seed", args.seed)

@@ -10,6 +10,7 @@ import numpy as np
 from tqdm import tqdm
 
 from contactflow.cli import _checks as C
+from contactflow.cli.info import _lerobot_dataset_class
 from contactflow.cli.verbs import VERBS
 from contactflow.core.errors import ValidationError
 from contactflow.core.io import load_flow
@@ -64,12 +65,6 @@ def load_background(rgb_path: Path | None, flow, episode: str = "0", camera: str
 
 
 def run(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
-    from contactflow.core.io import load_flow
-    from contactflow.core.video import write_gif, write_video
-    from contactflow.core.viz import export_rerun, overlay
-
     C.int_in("--splat-radius", args.splat_radius, 0, 64)
     C.int_in("--trail-length", args.trail_length, 0, 1000)
     if args.out.is_dir():

@@ -33,14 +33,6 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    from dataclasses import replace
-    from pathlib import Path
-
-    from contactflow.demo.config import HELDOUT_SEED_BASE
-    from contactflow.demo.run import MODELS_DIR
-    from contactflow.demo.scenes import demo_sim_config
-    from contactflow.verify.sim import measure_verifier
-
     C.int_in("--scenes", args.scenes, 1, 10_000)
     C.int_in("--steps", args.steps, 1, 10_000)
     C.seed("--seed", args.seed)

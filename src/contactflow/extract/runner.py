@@ -35,9 +35,20 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from contactflow.core.atomic import Manifest
-from contactflow.core.errors import ContactFlowError, FileFormatError, MissingDependencyError, ValidationError, redact
+from contactflow.core.errors import (
+    ContactFlowError,
+    FileFormatError,
+    MissingDependencyError,
+    ValidationError,
+    redact,
+    require,
+)
 from contactflow.core.locking import OutputLock
 from contactflow.core.workers import kill_workers, worker_initializer
+from contactflow.data.lerobot import LeRobotDataset
+from contactflow.extract.robot import EpisodeSkipped, RobotBackends, extract_robot_episode
+from contactflow.extract.robot.output import write_outputs
+from contactflow.extract.score import aggregate_scores, score_flow
 
 logger = logging.getLogger(__name__)
 
@@ -86,9 +97,6 @@ def _skip_code(exc: Exception) -> str:
 
 
 def _extract_one(job: ExtractJob, index: int) -> dict:
-    from contactflow.extract.robot import EpisodeSkipped, RobotBackends, extract_robot_episode
-    from contactflow.extract.robot.output import write_outputs
-
     t0 = time.perf_counter()
     rec: dict = {"index": int(index)}
     try:
@@ -275,8 +283,6 @@ def run_extraction(job: ExtractJob, workers: int = 1, ray_address: str | None = 
         todo = [i for i, e in enumerate(ids) if e not in finished]
         bar = None
         if progress:
-            from tqdm import tqdm
-
             bar = tqdm(total=len(ids), initial=len(ids) - len(todo), desc="extracting", unit="episode")
 
         def accept(rec: dict):

@@ -21,11 +21,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors.torch import save_file
 from tqdm import tqdm
 
 from contactflow.core.atomic import atomic_directory, atomic_write_json, commit_directory
-from contactflow.core.errors import FileFormatError, ValidationError
+from contactflow.core.errors import FileFormatError, MissingWeightsError, ValidationError
 from contactflow.model import train_state as ckpt
 from contactflow.model.configuration_contactflow import check_clip_size, get_preset
 from contactflow.model.configuration_train import TrainConfig
@@ -146,8 +146,6 @@ def _set_rng_state(state: dict) -> None:
 def save_checkpoint(path: Path, accelerator, params: dict, optimizer, lr_scheduler, step: int, config: TrainConfig):
     """Write a resumable checkpoint (see ``contactflow.model.checkpoint``): trainable params,
     optimizer, LR schedule, RNG (per process), step; into a temporary folder renamed when complete."""
-    from safetensors.torch import save_file
-
     tmp = path.with_name(path.name + ckpt.PARTIAL_SUFFIX)
     if accelerator.is_main_process:
         shutil.rmtree(tmp, ignore_errors=True)

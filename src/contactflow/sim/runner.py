@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from contactflow.core.camera import Camera
 from contactflow.core.errors import MissingDependencyError, ValidationError
 from contactflow.data.episode import Episode
 from contactflow.sim.cameras import (

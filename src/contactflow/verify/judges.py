@@ -25,7 +25,7 @@ import numpy as np
 from PIL import Image
 from scipy import ndimage
 
-from contactflow.core.errors import ContactFlowError, ValidationError, redact
+from contactflow.core.errors import ContactFlowError, ValidationError, redact, require
 from contactflow.core.validate import check_array
 from contactflow.core.video import write_video
 
@@ -148,9 +148,6 @@ class OpenAICompatibleJudge:
         self.transport = transport or self._urllib_transport
 
     def _urllib_transport(self, url: str, headers: dict, payload: dict) -> dict:
-        import urllib.error
-        import urllib.request
-
         shown = redact(url)
         req = urllib.request.Request(url, data=json.dumps(payload).encode(), headers=headers, method="POST")
         try:
