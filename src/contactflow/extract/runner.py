@@ -34,6 +34,8 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from tqdm import tqdm
+
 from contactflow.core.atomic import Manifest
 from contactflow.core.errors import (
     ContactFlowError,
