@@ -93,7 +93,7 @@ def test_a_crafted_pickle_never_runs(run, tmp_path, synthetic_dataset):
 
 @pytest.mark.parametrize("victim", ["trainable.safetensors", "optimizer.safetensors", "optimizer.json",
                                     "rng_0.safetensors", "state.json"])
-def test_a_truncated_file_is_a_one_line_error_and_latest_falls_back(run, victim, capsys):
+def test_a_truncated_file_is_a_one_line_error_and_latest_falls_back(run, victim, caplog):
     c2 = run / "checkpoint-2"
     data = (c2 / victim).read_bytes()
     (c2 / victim).write_bytes(data[: len(data) // 2])
@@ -102,8 +102,7 @@ def test_a_truncated_file_is_a_one_line_error_and_latest_falls_back(run, victim,
     assert "\n" not in str(info.value) and victim in str(info.value)
     chosen = find_resume(_config(run, run, resume="latest"))
     assert chosen == run / "checkpoint-1"
-    err = capsys.readouterr().err
-    assert "skipping incomplete checkpoint-2" in err and "resuming from checkpoint-1" in err
+    assert "skipping incomplete checkpoint-2" in caplog.text and "resuming from checkpoint-1" in caplog.text
 
 
 def test_a_partial_checkpoint_folder_is_never_picked_and_is_cleaned(run, synthetic_dataset):

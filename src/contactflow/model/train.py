@@ -15,7 +15,6 @@ import logging
 import math
 import random
 import shutil
-import sys
 import time
 from pathlib import Path
 
@@ -237,10 +236,9 @@ def find_resume(config: TrainConfig) -> Path | None:
     if config.resume == "latest":
         found, passed = ckpt.find_complete(Path(config.output_dir))
         for why in passed:
-            print(f"train: --resume latest: skipping incomplete {why}", file=sys.stderr)
+            logger.warning("--resume latest: skipping incomplete %s", why)
         if passed:
-            print(f"train: resuming from {found.name if found else 'scratch (no complete checkpoint)'}",
-                  file=sys.stderr)
+            logger.warning("resuming from %s", found.name if found else "scratch (no complete checkpoint)")
         return found
     path = Path(config.resume)
     ckpt.verify_checkpoint(path)
