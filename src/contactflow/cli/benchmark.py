@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+from contactflow.cli import _checks as C
 from contactflow.cli.verbs import VERBS
 from contactflow.core.errors import ValidationError
 from contactflow.evaluation.paper_table import run_benchmark
@@ -36,11 +37,20 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
+    C.int_in("--steps", args.steps, 1, 10_000)
+    C.seed("--seed", args.seed)
+    C.int_in("--start", args.start, 0)
+    C.clip_frames("--frames", args.frames, allow_none=False)
     models = {}
     for spec in args.model:
         if "=" not in spec:
             raise ValidationError("--model", "NAME=CHECKPOINT", repr(spec))
         name, path = spec.split("=", 1)
+        if not name.strip() or not path.strip():
+            raise ValidationError("--model", "NAME=CHECKPOINT with a non-empty name and checkpoint", repr(spec))
+        if name in models:
+            raise ValidationError("--model", "distinct model names (each is a row of the table)",
+                                  f"{name!r} given twice")
         resolved = resolve_model(path)
         if resolved.path is None:
             raise ValidationError("--model", "a trained checkpoint (not a random-weights preset)", repr(path))

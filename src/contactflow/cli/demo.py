@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+from contactflow.cli import _checks as C
 from contactflow.cli.verbs import VERBS
 from contactflow.demo import DemoConfig, run_demo
 from contactflow.model.configuration_contactflow import DECODE_MODES
@@ -26,6 +27,10 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
+    C.seed("--seed", args.seed)
+    C.int_in("--episodes", args.episodes, 1, 100_000, allow_none=True)
+    C.int_in("--steps", args.steps, 1, 10_000, allow_none=True)
+
     config = DemoConfig(out=args.out, quick=args.quick, seed=args.seed, episodes_per_embodiment=args.episodes,
                         imagine_steps=args.steps, progress=not args.no_progress,
                         **({"decodes": tuple(args.decode)} if args.decode else {}))

@@ -7,8 +7,9 @@ import json
 import sys
 from pathlib import Path
 
+from contactflow.cli import _checks as C
 from contactflow.cli.verbs import VERBS
-from contactflow.core.errors import ContactFlowError
+from contactflow.core.errors import ContactFlowError, ValidationError
 from contactflow.core.io import load_flow
 from contactflow.core.viz import overlay
 from contactflow.metrics import weights as W
@@ -91,6 +92,11 @@ def _overlay_videos(names, pred, flows_dir: Path):
 
 
 def run(args: argparse.Namespace) -> int:
+    C.int_in("--bootstrap", args.bootstrap, 0, 100_000)
+    C.int_in("--fvd-frames", args.fvd_frames, 1, 10_000)
+    C.finite("--fps", args.fps, 0.1, 1000.0)
+    if args.out.is_dir():
+        raise ValidationError("--out", "a JSON file path", f"{args.out} is a folder")
     requested = parse_metrics(args.metrics)
     wanted = list(METRICS) if requested is None else requested
     if args.download_weights:

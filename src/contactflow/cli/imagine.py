@@ -23,12 +23,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from PIL import Image
 
+from contactflow.cli import _checks as C
 from contactflow.cli.dataset_args import add_dataset_arguments, is_dataset_path, open_from_args
 from contactflow.cli.verbs import VERBS
 from contactflow.core.agent_masks import encode_agent_masks
-from contactflow.core.atomic import atomic_write_bytes
+from contactflow.core.atomic import atomic_write_bytes, atomic_write_json
 from contactflow.core.errors import ValidationError
 from contactflow.core.io import load_flow
 from contactflow.core.video import write_video
@@ -70,11 +70,17 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
+    C.int_in("--steps", args.steps, 1, 10_000)
+    C.finite("--guidance", args.guidance, 0.0, 100.0)
+    C.seed("--seed", args.seed)
+    C.int_in("--splat-radius", args.splat_radius, 0, 64)
+    C.int_in("--start", args.start, 0)
+    C.clip_frames("--frames", args.frames)
     torch.set_num_threads(1)
     wm = load_world_model(args.model, preset=args.preset, base=args.base)
     processor = wm.processor
     H, W = processor.config.height, processor.config.width
-    num_frames = args.frames or processor.config.num_frames
+    num_frames = args.frames if args.frames is not None else processor.config.num_frames
     if num_frames != processor.config.num_frames:
         processor = type(processor)(dataclasses.replace(processor.config, num_frames=num_frames))
     stride = processor.config.frame_stride
@@ -83,8 +89,11 @@ def run(args) -> int:
     src = Path(args.first_frame)
     if is_dataset_path(src):
         ds = open_from_args(src, args)
-        episode = ds.load_episode(int(args.episode) if (args.episode or "0").isdigit() else args.episode)
+        episode = ds.load_episode(C.episode_key(ds, args.episode))
         stream = episode.camera_stream(args.camera)
+        if args.start >= len(stream.rgb):
+            raise ValidationError("--start", f"a frame index below the episode's {len(stream.rgb)} frames",
+                                  str(args.start))
         camera, first_src = stream.camera, np.asarray(stream.rgb[args.start])
         frames = [args.start + i * stride for i in range(num_frames)]
         if frames[-1] < len(stream.rgb):
@@ -95,10 +104,12 @@ def run(args) -> int:
         embodiment = episode.robot.embodiment if episode.robot is not None else None
         if flow is None:
             raise ValidationError("--flow", "a flow file (the episode has no ground-truth contact_patch)", "none")
+        if args.flow:
+            C.same_camera(flow.camera, camera, args.flow)
     else:
         if not args.flow:
             raise ValidationError("--flow", "a .cflow.safetensors file for an image first frame", "none")
-        first_src = np.asarray(Image.open(src).convert("RGB"))
+        first_src = C.open_image(src, "--first-frame")
         flow = load_flow(args.flow)
         camera = flow.camera
         if camera is None:
@@ -119,6 +130,8 @@ def run(args) -> int:
     video = wm.model.imagine(inputs.first_frame, inputs.control, prompt=settings.prompt, steps=settings.steps,
                              guidance=settings.guidance, seed=settings.seed, decode=settings.decode)[0]
     out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ValidationError("--out", "an output folder", f"{out} is a file")
     out.mkdir(parents=True, exist_ok=True)
     fps = processor.config.fps
     cam = inputs.camera
@@ -151,7 +164,7 @@ def run(args) -> int:
                         "evaluate": f"contactflow evaluate --pred {out / 'pred'} --gt {out / 'gt'}"
                                     + (f" --masks {out / 'masks'}" if agent_src is not None else "")})
     write_video(out / "side_by_side.mp4", side_by_side(*tiles, labels=labels), fps)
-    (out / "imagine.json").write_text(json.dumps(summary, indent=2))
+    atomic_write_json(out / "imagine.json", summary)
     if args.json:
         print(json.dumps(summary))
     else:

@@ -6,6 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
+from contactflow.cli import _checks as C
 from contactflow.cli.dataset_args import add_dataset_arguments, is_dataset_path, open_from_args
 from contactflow.cli.verbs import VERBS
 from contactflow.core.errors import FileFormatError
@@ -47,8 +48,7 @@ def dataset_summary(path: Path, episode: str | None, args: argparse.Namespace | 
     """JSON-serializable summary of a dataset (any format ``open_dataset`` reads) or one of its episodes."""
     dataset = open_from_args(path, args or argparse.Namespace())
     if episode is not None:
-        key = int(episode) if str(episode).isdigit() else episode
-        ep = dataset.load_episode(key)
+        ep = dataset.load_episode(C.episode_key(dataset, episode))
         return {"kind": "episode", "path": str(path), **ep.summary()}
     ids = [str(i) for i in dataset.episode_ids]
     out = {"kind": "dataset", "path": str(path), "reader": detect_format(path), "episodes": len(dataset),

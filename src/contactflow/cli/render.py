@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from contactflow.cli import _checks as C
 from contactflow.cli.dataset_args import add_dataset_arguments, is_dataset_path, open_from_args
 from contactflow.cli.verbs import VERBS
 from contactflow.core.errors import ValidationError
@@ -43,7 +44,7 @@ def register(subparsers) -> None:
 
 def _episode_frames(root: Path, episode: str, camera: str | None, args=None) -> np.ndarray:
     dataset = open_from_args(root, args or argparse.Namespace())
-    ep = dataset.load_episode(int(episode) if str(episode).isdigit() else episode)
+    ep = dataset.load_episode(C.episode_key(dataset, episode))
     return np.asarray(ep.camera_stream(camera).rgb.read_all())
 
 
@@ -55,6 +56,8 @@ def load_background(rgb_path: Path | None, flow, episode: str = "0", camera: str
     if rgb_path is None:
         if flow.camera is None:
             raise ValidationError("camera", "a camera in the flow file to size black frames (or pass --rgb)", "None")
+            C.check_bytes("camera", T * flow.camera.height * flow.camera.width * 3.0,
+                    f"black frames at the flow camera's {flow.camera.width}x{flow.camera.height} x {T} frames")
         return np.zeros((T, flow.camera.height, flow.camera.width, 3), np.uint8)
     frames = _episode_frames(rgb_path, episode, camera, args) if is_dataset_path(rgb_path) else read_video(rgb_path)
     if frames.shape[0] < T:
@@ -64,6 +67,10 @@ def load_background(rgb_path: Path | None, flow, episode: str = "0", camera: str
 
 
 def run(args: argparse.Namespace) -> int:
+    C.int_in("--splat-radius", args.splat_radius, 0, 64)
+    C.int_in("--trail-length", args.trail_length, 0, 1000)
+    if args.out.is_dir():
+        raise ValidationError("--out", "an .mp4 file path", f"{args.out} is a folder")
     steps = ["load", "draw", "mp4"] + (["gif"] if args.gif else []) + (["rrd"] if args.rrd else [])
     bar = tqdm(total=len(steps), desc="render", unit="step", disable=args.json)
     flow = load_flow(args.flow_file)

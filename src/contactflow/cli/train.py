@@ -5,12 +5,18 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
+import sys
+from pathlib import Path
 
 import torch
 
 from contactflow.cli.dataset_args import add_dataset_arguments, options_from_args
 from contactflow.cli.verbs import VERBS
-from contactflow.core.errors import ValidationError
+from contactflow.core.errors import FileFormatError, ValidationError
+from contactflow.core.locking import OutputLock
+from contactflow.data.readers.registry import open_dataset
+from contactflow.extract.robot.output import safe_name
 from contactflow.model.configuration_train import TrainConfig
 from contactflow.model.dataset import ContactFlowClipDataset, precompute_latents
 from contactflow.model.train import load_model, train
@@ -28,6 +34,9 @@ def register(subparsers) -> None:
     p.add_argument("--mix", default=None, help="sampling weights of the --data sources, e.g. 0.7,0.3 (TrainConfig.mix)")
     p.add_argument("--no-agent-mask", action="store_true",
                    help="train without agent masks when the data has neither segmentation nor extraction masks")
+    p.add_argument("--allow-skips", action="store_true",
+                   help="train on the episodes that have a contact flow and list the others (default: refuse "
+                        "when an episode's flow is missing, e.g. skipped by the extraction)")
     p.add_argument("--weights", help="Wan diffusers directory or contactflow checkpoint to start from")
     p.add_argument("--output", help="output directory (output_dir)")
     p.add_argument("--max-steps", type=int)
@@ -100,7 +109,41 @@ def build_config(args):
     config = TrainConfig.from_dict(d)
     if not config.data.source:
         raise ValidationError("data.source", "a dataset (--data PATH)", "nothing")
+    if config.data.flow_dir:
+        config = _check_flows(config, getattr(args, "allow_skips", False))
     return dataclasses.replace(config)
+
+
+def _check_flows(config, allow_skips: bool):
+    """Check that every episode of ``data.source`` has a contact flow in ``data.flow_dir`` (an
+    extraction output folder with ``flows/``, or a folder of flows; the training dataset's own
+    lookup rule): missing ones are an error, or with ``--allow-skips`` left out and listed one by
+    one on stderr."""
+    flow_dir = Path(config.data.flow_dir)
+    if not flow_dir.is_dir():
+        raise FileFormatError(flow_dir, "--flow-dir: no such folder")
+    ids = [str(e) for e in open_dataset(config.data.source, **(config.data.dataset_options or {})).episode_ids]
+    wanted = config.data.episodes
+    if wanted is not None:
+        ids = [ids[e] if isinstance(e, int) and 0 <= e < len(ids) else str(e) for e in wanted]
+
+    def has_flow(e: str) -> bool:
+        suffix = ".cflow.safetensors"
+        return any(p.is_file() for p in (flow_dir / "flows" / f"{safe_name(e)}{suffix}",
+                                         flow_dir / f"{safe_name(e)}{suffix}", flow_dir / f"{e}{suffix}"))
+
+    missing = [e for e in ids if not has_flow(e)]
+    if missing and not allow_skips:
+        raise ValidationError("--flow-dir", f"a contact flow for each of the {len(ids)} episodes",
+                              f"{len(missing)} missing ({', '.join(missing[:5])}{' ...' if len(missing) > 5 else ''}; "
+                              "skipped by the extraction? pass --allow-skips to train without them)", flow_dir)
+    for e in missing:
+        print(f"train: skipped episode {e}: no contact flow in {flow_dir}", file=sys.stderr)
+    kept = [e for e in ids if e not in missing]
+    if not kept:
+        raise ValidationError("--flow-dir", "at least one episode with a contact flow", "none", flow_dir)
+    data = dataclasses.replace(config.data, episodes=kept if missing else config.data.episodes)
+    return dataclasses.replace(config, data=data)
 
 
 def run(args) -> int:
@@ -112,7 +155,15 @@ def run(args) -> int:
         precompute_latents(model, ContactFlowClipDataset(data), args.precompute_latents)
         config = dataclasses.replace(config, data=dataclasses.replace(config.data,
                                                                        latents_dir=args.precompute_latents))
-    summary = train(config, progress=not args.json, on_start=lambda line: print(line, flush=True))
+    # one writer per output folder (the main process of an `accelerate launch` holds the lock)
+    lock = OutputLock(config.output_dir, "--output") if int(os.environ.get("RANK", "0")) == 0 else None
+    if lock is not None:
+        lock.acquire()
+    try:
+        summary = train(config, progress=not args.json, on_start=lambda line: print(line, flush=True))
+    finally:
+        if lock is not None:
+            lock.release()
     if args.json:
         print(json.dumps(summary))
     else:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 from dataclasses import replace
 
+from contactflow.cli import _checks as C
 from contactflow.cli.verbs import VERBS
 from contactflow.core.atomic import atomic_write_json
 from contactflow.demo.config import HELDOUT_SEED_BASE
@@ -31,6 +32,9 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
+    C.int_in("--scenes", args.scenes, 1, 10_000)
+    C.int_in("--steps", args.steps, 1, 10_000)
+    C.seed("--seed", args.seed)
     model = args.model
     if model != "simulator":
         model = load_world_model(model)
