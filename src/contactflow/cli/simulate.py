@@ -41,6 +41,13 @@ def register(subparsers) -> None:
                    help="number of distractor objects, drawn uniformly")
     p.add_argument("--cameras", type=int, default=1, help="static exterior cameras per episode")
     p.add_argument("--wrist-camera", action="store_true", help="also record a wrist camera")
+    p.add_argument("--varied", action="store_true",
+                   help="the extraction benchmark's episodes (sim.config.VARIED_TASKS): pick, push and near-miss "
+                        "tasks, jittered timing, tilted approaches, varied release heights, coupled fingers")
+    p.add_argument("--task", default=None, choices=("pick", "push", "near_miss"),
+                   help="with --varied: only this task type")
+    p.add_argument("--object-scale", type=float, nargs=2, default=None, metavar=("MIN", "MAX"),
+                   help="random object scale range (on top of the fit to the gripper; default 0.9 1.1)")
     p.add_argument("--seed", type=int, default=0, help="base seed")
     p.add_argument("--workers", type=int, default=1, help="worker processes")
     p.add_argument("--overwrite", action="store_true", help="replace an existing dataset at --out")
@@ -54,6 +61,18 @@ def build_config(args: argparse.Namespace):
               distractors=tuple(args.distractors), num_exterior_cameras=args.cameras, wrist_camera=args.wrist_camera)
     if args.objects:
         kw["objects"] = tuple(args.objects)
+    if getattr(args, "varied", False) or getattr(args, "task", None):
+        from dataclasses import replace
+
+        from contactflow.sim.config import VARIED_TASKS
+
+        kw["variation"] = replace(VARIED_TASKS, force_task=args.task)
+    if getattr(args, "object_scale", None):
+        from dataclasses import replace
+
+        from contactflow.sim.config import WorkspaceRanges
+
+        kw["workspace"] = replace(WorkspaceRanges(), object_scale=tuple(args.object_scale))
     return SimConfig(**kw)
 
 

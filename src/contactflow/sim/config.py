@@ -15,6 +15,12 @@ FAILURE_MODES = ("missed_grasp", "dropped", "knocked_over")
 object in transit; an approach that sweeps through the object and knocks it over."""
 
 
+TASKS = ("pick", "push", "near_miss")
+"""Task types of ``TaskVariation``: a pick-and-place (with the variations below), a
+non-prehensile push with the open gripper (one finger slides the object along the table), and a
+near-miss grasp (the fingers close 1-2 cm beside the object; no contact)."""
+
+
 def _check_range(name: str, rng: tuple[float, float], lo: float | None = None, hi: float | None = None):
     if len(rng) != 2 or not rng[0] <= rng[1]:
         raise ValidationError(name, "a (min, max) pair with min <= max", repr(rng))
@@ -143,6 +149,50 @@ class WorkspaceRanges:
 
 
 @dataclass(frozen=True)
+class TaskVariation:
+    """What varies between episodes beyond the scene: the task type and the script's timing and
+    approach. The default is the historic script (top-down pick-and-place on fixed phase times);
+    ``VARIED_TASKS`` is the extraction benchmark's recipe. Drawn from a stream of its own, so the
+    default leaves every historic episode bit-identical.
+
+    Attributes:
+        tasks: task types drawn uniformly per episode (``TASKS``).
+        force_task: run exactly this task type instead of drawing.
+        phase_jitter: each phase duration is scaled by U(1 - j, 1 + j), then all are rescaled to
+            the episode's length (the grasp closes, lifts and releases on different frames).
+        tilt_deg: the approach axis is tilted about the closing axis by U(range) degrees (tilted
+            grasps; 0 = top-down).
+        release_height: the object's bottom is released this far above the tray floor (m), U(range)
+            (a higher release drops the object: releases at varied times and heights).
+        near_miss_gap: gap (m) between the object and the fingers' side edge in ``near_miss``.
+        push_distance: how far (m) the leading finger travels past first touching the object in ``push``.
+        push_height: fingertip height in ``push`` as a fraction of the object's height.
+        couple_fingers: couple the two finger joints with a gear constraint (the real Franka hand's
+            fingers are coupled; pybullet's Panda fingers otherwise slide independently).
+    """
+
+    tasks: tuple[str, ...] = ("pick",)
+    force_task: str | None = None
+    phase_jitter: float = 0.0
+    tilt_deg: tuple[float, float] = (0.0, 0.0)
+    release_height: tuple[float, float] = (0.015, 0.015)
+    near_miss_gap: tuple[float, float] = (0.01, 0.02)
+    push_distance: tuple[float, float] = (0.05, 0.09)
+    push_height: float = 0.35
+    couple_fingers: bool = False
+
+    @property
+    def is_default(self) -> bool:
+        return self == TaskVariation()
+
+
+VARIED_TASKS = TaskVariation(tasks=TASKS, phase_jitter=0.35, tilt_deg=(-30.0, 30.0), release_height=(0.015, 0.07),
+                             couple_fingers=True)
+"""The extraction benchmark's recipe: every task type, jittered timing, tilted approaches, varied
+release heights, coupled fingers (``contactflow simulate --varied``)."""
+
+
+@dataclass(frozen=True)
 class SimConfig:
     """One recipe for simulated pick-and-place episodes.
 
@@ -177,6 +227,7 @@ class SimConfig:
         max_surface_points: cap on the number of surface samples per object.
         record_depth: record metric depth.
         record_segmentation: record the segmentation.
+        variation: task type, timing and approach variation (``TaskVariation``).
     """
 
     embodiment: str = "panda"
@@ -206,6 +257,7 @@ class SimConfig:
     max_surface_points: int = 6000
     record_depth: bool = True
     record_segmentation: bool = True
+    variation: TaskVariation = field(default_factory=TaskVariation)
 
     def __post_init__(self):
         get_embodiment(self.embodiment)
@@ -250,6 +302,17 @@ class SimConfig:
         _check_range("camera.azimuth_deg", c.azimuth_deg)
         if not 0 < c.near < c.far:
             raise ValidationError("camera.near/far", "0 < near < far", f"{c.near}, {c.far}")
+        v = self.variation
+        if not v.tasks or any(k not in TASKS for k in v.tasks):
+            raise ValidationError("variation.tasks", f"names from {TASKS}", repr(v.tasks))
+        if v.force_task not in (None,) + TASKS:
+            raise ValidationError("variation.force_task", f"None or one of {TASKS}", repr(v.force_task))
+        if not 0.0 <= v.phase_jitter < 1.0:
+            raise ValidationError("variation.phase_jitter", "a fraction in [0, 1)", repr(v.phase_jitter))
+        _check_range("variation.tilt_deg", v.tilt_deg, -60.0, 60.0)
+        _check_range("variation.release_height", v.release_height, 0.0, 0.2)
+        _check_range("variation.near_miss_gap", v.near_miss_gap, 0.0, 0.1)
+        _check_range("variation.push_distance", v.push_distance, 0.0, 0.3)
         a = self.appearance
         for name in ("object_saturation", "object_value", "table_gray", "ambient", "diffuse", "specular"):
             _check_range(f"appearance.{name}", getattr(a, name), 0.0, 1.0)
@@ -276,7 +339,7 @@ class SimConfig:
     def from_dict(cls, d: dict) -> SimConfig:
         d = dict(d)
         nested = {"phases": PhaseDurations, "camera": CameraRanges, "appearance": AppearanceRanges,
-                  "workspace": WorkspaceRanges}
+                  "workspace": WorkspaceRanges, "variation": TaskVariation}
         for key, kind in nested.items():
             if isinstance(d.get(key), dict):
                 d[key] = kind(**{k: tuple(v) if isinstance(v, list) else v for k, v in d[key].items()})

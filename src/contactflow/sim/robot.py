@@ -109,6 +109,20 @@ class SimRobot:
         self.command_joints(self.home[[self.movable.index(j) for j in self.arm]])
         self.command_gripper(0.0, self.spec.gripper.grip_force)
 
+    def couple_fingers(self, max_force: float = 100.0):
+        """Couple the opening joints pairwise with a gear constraint so the fingers move
+        symmetrically (as the real Franka hand's do), whatever the contact forces."""
+        import pybullet as p
+
+        g = self.spec.gripper
+        for k in range(1, len(self.opening)):
+            a, b = self.opening[0], self.opening[k]
+            # same-sign open positions (Panda prismatic fingers) move together with ratio -1
+            ratio = -1.0 if g.open_positions[0] * g.open_positions[k] > 0 else 1.0
+            c = p.createConstraint(self.body, a, self.body, b, p.JOINT_GEAR, [1, 0, 0], [0, 0, 0], [0, 0, 0],
+                                   physicsClientId=self.client)
+            p.changeConstraint(c, gearRatio=ratio, erp=0.2, maxForce=float(max_force), physicsClientId=self.client)
+
     def set_finger_friction(self, friction: float):
         import pybullet as p
 

@@ -19,7 +19,15 @@ from contactflow.sim.config import SimConfig
 from contactflow.sim.ground_truth import ContactRecorder
 from contactflow.sim.recording import FrameRecorder
 from contactflow.sim.scene import build_scene
-from contactflow.sim.tasks import draw_failure_mode, evaluate_outcome, held_frames, plan_pick_and_place, tcp_target
+from contactflow.sim.tasks import (
+    TaskDraw,
+    draw_failure_mode,
+    draw_task,
+    evaluate_outcome,
+    held_frames,
+    plan_pick_and_place,
+    tcp_target,
+)
 
 SETTLE_STEPS = 120
 """Physics steps run before the first recorded frame so that objects come to rest."""
@@ -55,14 +63,22 @@ def _settled_scene(config: SimConfig, seed: int):
     scene_rng, cam_rng, task_rng = (np.random.default_rng(s) for s in (seq_scene, seq_camera, seq_task))
     sample_seed = int(seq_samples.generate_state(1, np.uint32)[0])
     scene = build_scene(cid, config, scene_rng)
+    if config.variation.couple_fingers:
+        scene.robot.couple_fingers()
     for _ in range(SETTLE_STEPS):
         p.stepSimulation(physicsClientId=cid)
     return cid, scene, cam_rng, task_rng, sample_seed
 
 
-def _plan(scene, config: SimConfig, task_rng):
+def _plan(scene, config: SimConfig, task_rng, seed: int):
     failure_mode = draw_failure_mode(config, task_rng)
-    return failure_mode, plan_pick_and_place(scene, config, config.episode_phases, failure_mode, task_rng)
+    draw = TaskDraw()
+    if not config.variation.is_default:
+        # a stream of its own (the default variation draws nothing: historic episodes are unchanged)
+        draw = draw_task(config, np.random.default_rng([int(seed), 0x7A5C]))
+        if draw.task != "pick":
+            failure_mode = "none"
+    return failure_mode, plan_pick_and_place(scene, config, config.episode_phases, failure_mode, task_rng, draw)
 
 
 def planned_trajectory(config: SimConfig, seed: int) -> dict:
@@ -73,7 +89,7 @@ def planned_trajectory(config: SimConfig, seed: int) -> dict:
     plan (same scene, same draws), so it is the way the simulator "acts" on a verified plan.
     """
     _, scene, _, task_rng, _ = _settled_scene(config, seed)
-    failure_mode, plan = _plan(scene, config, task_rng)
+    failure_mode, plan = _plan(scene, config, task_rng, seed)
     g = scene.robot.spec.gripper
     poses, grips = [], []
     for k in range(config.frame_count):
@@ -116,7 +132,7 @@ def simulate_episode(config: SimConfig, seed: int, episode_id: str | None = None
         names.append("wrist")
         mounts["wrist"] = wrist_mount(g.approach_axis, g.closing_axis)
 
-    failure_mode, plan = _plan(scene, config, task_rng)
+    failure_mode, plan = _plan(scene, config, task_rng, seed)
     recorder = FrameRecorder(scene, specs, names, lighting, config.record_depth, config.record_segmentation, mounts)
     contacts = ContactRecorder(scene, config.contact_patch_distance, config.surface_density_per_cm2,
                                config.max_surface_points, sample_seed)
@@ -162,6 +178,7 @@ def simulate_episode(config: SimConfig, seed: int, episode_id: str | None = None
         "object_scale": scene.target.scale,
         "distractors": [d.spec.name for d in scene.distractors],
         "failure_mode": failure_mode,
+        "task": plan.details.get("task", "pick"),
         "outcome": outcome,
         "phase": list(recorder.phase),
         "gripper_command": recorder.gripper_command,

@@ -14,6 +14,9 @@ from contactflow.sim.scene import TABLE_TOP_Z, Scene
 
 UPRIGHT_TOLERANCE_DEG = 30.0
 """An object counts as upright when its initial up axis is within this angle of world up."""
+FINGER_HALF_WIDTH = 0.011
+"""Half the width of a finger pad across the closing axis (Panda ~2 cm, WSG50 tips ~2.2 cm), m:
+a near miss and a push keep this much more clearance."""
 WEAK_GRIP_FRACTION = 0.1
 """In the ``dropped`` failure the grip gives way mid-transit: from then on the fingers are driven
 open with this fraction of the normal grip force, and the object slides out."""
@@ -34,6 +37,8 @@ class Segment:
     grip0: float
     grip1: float
     force: float
+    tilt0: float = 0.0
+    tilt1: float = 0.0
 
 
 @dataclass
@@ -64,7 +69,8 @@ class Plan:
         return self.segments[-1]
 
     def command(self, t: float) -> tuple[np.ndarray, float, float, float, str]:
-        """TCP position (3,), closing-axis yaw (rad), gripper state, grip force and phase at t."""
+        """TCP position (3,), closing-axis yaw (rad), gripper state, grip force and phase at t
+        (the approach tilt: ``tilt_at``)."""
         seg = self.segment_at(t)
         s = float(np.clip((t - seg.start) / seg.duration, 0.0, 1.0)) if seg.duration > 0 else 1.0
         smooth = s * s * (3 - 2 * s)
@@ -76,15 +82,27 @@ class Plan:
             grip, force = 0.0, WEAK_GRIP_FRACTION * seg.force
         return pos, float(yaw), float(grip), float(force), seg.phase
 
+    def tilt_at(self, t: float) -> float:
+        """Tilt (rad) of the approach axis about the closing axis at t (smoothstep like the yaw)."""
+        seg = self.segment_at(t)
+        s = float(np.clip((t - seg.start) / seg.duration, 0.0, 1.0)) if seg.duration > 0 else 1.0
+        return float(seg.tilt0 + (seg.tilt1 - seg.tilt0) * s * s * (3 - 2 * s))
 
-def tcp_rotation(yaw: float, approach_axis, closing_axis) -> np.ndarray:
+
+def tcp_rotation(yaw: float, approach_axis, closing_axis, tilt: float = 0.0) -> np.ndarray:
     """(3, 3) ``R_world_tcp`` with the approach axis pointing down and the closing axis horizontal
-    at ``yaw`` (rad, from world x)."""
+    at ``yaw`` (rad, from world x); ``tilt`` (rad) then turns the approach axis about the closing
+    axis (a tilted grasp closes on the same faces)."""
     a_t, c_t = np.asarray(approach_axis, float), np.asarray(closing_axis, float)
     a_w, c_w = np.array([0.0, 0.0, -1.0]), np.array([np.cos(yaw), np.sin(yaw), 0.0])
     tool = np.stack([a_t, c_t, np.cross(a_t, c_t)], axis=1)
     world = np.stack([a_w, c_w, np.cross(a_w, c_w)], axis=1)
-    return world @ tool.T
+    R = world @ tool.T
+    if tilt:
+        k = c_w
+        K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+        R = (np.eye(3) + np.sin(tilt) * K + (1 - np.cos(tilt)) * K @ K) @ R
+    return R
 
 
 def closing_yaw(R_world_tcp: np.ndarray, closing_axis) -> float:
@@ -178,9 +196,65 @@ def draw_failure_mode(config: SimConfig, rng: np.random.Generator) -> str:
     return "none"
 
 
+@dataclass(frozen=True)
+class TaskDraw:
+    """The per-episode draws of ``SimConfig.variation`` (all neutral for the default variation).
+
+    Attributes:
+        task: ``"pick"``, ``"push"`` or ``"near_miss"``.
+        phase_scale: per-phase duration factors (before rescaling to the episode length).
+        tilt: approach tilt about the closing axis, rad.
+        release_height: object bottom above the tray floor at the release, m.
+        near_miss_gap: object-to-finger-edge gap of a near miss, m.
+        push_distance: push travel after first touch, m.
+        side_sign: which side a near miss / push comes from (+1 / -1).
+    """
+
+    task: str = "pick"
+    phase_scale: tuple[float, ...] = ()
+    tilt: float = 0.0
+    release_height: float = 0.015
+    near_miss_gap: float = 0.015
+    push_distance: float = 0.07
+    side_sign: float = 1.0
+
+    def to_dict(self) -> dict:
+        return {"task": self.task, "phase_scale": list(self.phase_scale), "tilt_deg": float(np.degrees(self.tilt)),
+                "release_height": self.release_height, "near_miss_gap": self.near_miss_gap,
+                "push_distance": self.push_distance, "side_sign": self.side_sign}
+
+
+def draw_task(config: SimConfig, rng: np.random.Generator) -> TaskDraw:
+    """The task type and script variations of one episode (``rng``: the variation stream)."""
+    v = config.variation
+    pick = int(rng.integers(len(v.tasks)))
+    u = rng.uniform(size=6)
+    n_phases = len(PhaseDurations.__dataclass_fields__)
+    scale = rng.uniform(1 - v.phase_jitter, 1 + v.phase_jitter, n_phases)
+
+    def lerp(r, x):
+        return float(r[0] + (r[1] - r[0]) * x)
+
+    return TaskDraw(v.force_task or v.tasks[pick], tuple(float(x) for x in scale),
+                    float(np.radians(lerp(v.tilt_deg, u[0]))), lerp(v.release_height, u[1]),
+                    lerp(v.near_miss_gap, u[2]), lerp(v.push_distance, u[3]), 1.0 if u[4] < 0.5 else -1.0)
+
+
+def jittered_phases(phases: PhaseDurations, draw: TaskDraw) -> PhaseDurations:
+    """Phase durations scaled by the draw, rescaled to the same total (the episode length)."""
+    if not draw.phase_scale or all(abs(x - 1.0) < 1e-12 for x in draw.phase_scale):
+        return phases
+    d = phases.__dict__
+    new = {k: v * f for (k, v), f in zip(d.items(), draw.phase_scale)}
+    total = sum(new.values())
+    return PhaseDurations(**{k: v * phases.total / total for k, v in new.items()})
+
+
 def plan_pick_and_place(scene: Scene, config: SimConfig, phases: PhaseDurations, failure_mode: str,
-                        rng: np.random.Generator) -> Plan:
-    """The open-loop scripted trajectory for one episode (see docs/sim.md for each mode)."""
+                        rng: np.random.Generator, draw: TaskDraw | None = None) -> Plan:
+    """The open-loop scripted trajectory for one episode (see docs/sim.md for each mode and task)."""
+    draw = draw or TaskDraw()
+    phases = jittered_phases(phases, draw)
     r = scene.robot
     g = r.spec.gripper
     ws = config.workspace
@@ -197,10 +271,19 @@ def plan_pick_and_place(scene: Scene, config: SimConfig, phases: PhaseDurations,
     place = np.array([tray[0], tray[1], TABLE_TOP_Z + 0.012 * ws.tray_scale / 0.5 + height_below_tcp + 0.015])
     above_tray = np.array([tray[0], tray[1], carry_z])
     details = {"grasp_point": grasp.center.tolist(), "grasp_yaw": yaw, "finger_reach": reach,
-               "object_half_width": grasp.half_width, "object_half_length": grasp.half_length}
+               "object_half_width": grasp.half_width, "object_half_length": grasp.half_length,
+               "task": draw.task, "variation": draw.to_dict()}
+    tilt = draw.tilt
+    # a tilted finger's side edge dips by about its half width times sin(tilt): keep it off the table
+    lift_for_tilt = 0.012 * abs(np.sin(tilt))
+    place = place + [0, 0, draw.release_height - 0.015 + lift_for_tilt]
 
-    target = grasp.center.copy()
-    if failure_mode == "missed_grasp":
+    target = grasp.center.copy() + [0, 0, lift_for_tilt]
+    if draw.task == "near_miss":
+        offset = draw.side_sign * (grasp.half_length + FINGER_HALF_WIDTH + draw.near_miss_gap) * grasp.side_dir
+        target = target + offset
+        details["grasp_offset"] = offset.tolist()
+    elif failure_mode == "missed_grasp":
         sign = 1.0 if rng.uniform() < 0.5 else -1.0
         offset = sign * (grasp.half_length + 0.03) * grasp.side_dir
         target = target + offset
@@ -211,14 +294,32 @@ def plan_pick_and_place(scene: Scene, config: SimConfig, phases: PhaseDurations,
     t = 0.0
     segs: list[Segment] = []
 
-    def add(phase, dur, p0, p1, yaw0, yaw1, grip0, grip1, f=force):
+    def add(phase, dur, p0, p1, yaw0, yaw1, grip0, grip1, f=force, tilt0=tilt, tilt1=tilt):
         nonlocal t
         segs.append(Segment(phase, t, float(dur), tuple(map(float, p0)), tuple(map(float, p1)), float(yaw0),
-                            float(yaw1), float(grip0), float(grip1), float(f)))
+                            float(yaw1), float(grip0), float(grip1), float(f), float(tilt0), float(tilt1)))
         t += float(dur)
 
-    add("settle", phases.settle, home, home, home_yaw, home_yaw, 0, 0)
+    add("settle", phases.settle, home, home, home_yaw, home_yaw, 0, 0, tilt0=0.0, tilt1=0.0)
     weaken_at = None
+    if draw.task == "push":
+        # non-prehensile: the open hand comes down beside the object and its leading finger
+        # slides it along the closing axis, fingertips low on the object (it slides, not tips)
+        d = draw.side_sign * grasp.closing_dir
+        open_half = 0.5 * r.spec.gripper.open_width
+        h = grasp.z_top - grasp.z_bottom
+        z_push = max(grasp.z_bottom + config.variation.push_height * h, TABLE_TOP_Z + 0.006) + reach
+        center = np.array([grasp.center[0], grasp.center[1], z_push])
+        start = center - d * (grasp.half_width + open_half + FINGER_HALF_WIDTH + 0.025)
+        end = start + d * (0.025 + draw.push_distance)
+        up = end + [0, 0, ws.pregrasp_height]
+        details.update(push_start=start.tolist(), push_end=end.tolist())
+        add("approach", phases.approach, home, start + [0, 0, ws.pregrasp_height], home_yaw, yaw, 0, 0, tilt0=0.0)
+        add("descend", phases.descend, start + [0, 0, ws.pregrasp_height], start, yaw, yaw, 0, 0)
+        add("push", phases.close + phases.lift + 0.5 * phases.transit, start, end, yaw, yaw, 0, 0)
+        add("lift", 0.5 * phases.transit + phases.lower, end, up, yaw, yaw, 0, 0)
+        add("retreat", phases.release + phases.retreat, up, up, yaw, yaw, 0, 0)
+        return Plan(segs, "none", details, None)
     if failure_mode == "knocked_over":
         # sweep the closed hand through the object with the fingertips at 75 % of its height,
         # along the closing axis: the push acts above the center of mass and tips it over
@@ -239,7 +340,7 @@ def plan_pick_and_place(scene: Scene, config: SimConfig, phases: PhaseDurations,
         add("lower", phases.lower, above_tray, place, yaw, yaw, 1, 1)
         add("release", phases.release, place, place, yaw, yaw, 1, 0)
     else:
-        add("approach", phases.approach, home, pre, home_yaw, yaw, 0, 0)
+        add("approach", phases.approach, home, pre, home_yaw, yaw, 0, 0, tilt0=0.0)
         add("descend", phases.descend, pre, target, yaw, yaw, 0, 0)
         add("close", phases.close, target, target, yaw, yaw, 0, 1)
         add("lift", phases.lift, target, lifted, yaw, yaw, 1, 1)
@@ -258,7 +359,7 @@ def tcp_target(plan: Plan, t: float, approach_axis, closing_axis) -> tuple[np.nd
     """(4, 4) ``T_world_tcp`` target, gripper state, grip force and phase at time t."""
     pos, yaw, grip, force, phase = plan.command(t)
     T = np.eye(4)
-    T[:3, :3] = tcp_rotation(yaw, approach_axis, closing_axis)
+    T[:3, :3] = tcp_rotation(yaw, approach_axis, closing_axis, plan.tilt_at(t))
     T[:3, 3] = pos
     return T, grip, force, phase
 
