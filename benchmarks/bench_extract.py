@@ -1,6 +1,6 @@
 """Robot contact-flow extraction throughput with the built-in backends, per stage.
 
-Cases: simulator episodes (320x240, Panda and Kuka-WSG50; oracle and geometric backends), run
+Cases: simulator episodes (320x240, Panda and Kuka-WSG50; oracle_masks, oracle_pose and geometric backends), run
 in this process (one core, BLAS at one thread). ``frames/s/core`` is the episode's frame count
 over the pipeline's wall time (every stage, excluding the one-time description loading that
 the per-process cache amortizes over a run); the per-stage rows give frames/s of each stage
@@ -61,7 +61,7 @@ def run(quick: bool = False) -> list[dict]:
     for ep in _episodes(quick):
         T = ep.num_frames
         episode_kinematics(ep.robot, cfg.mesh_source, cfg.decimate_cell)  # load + cache the description
-        for preset in ("oracle",) if quick else ("oracle", "geometric"):
+        for preset in ("oracle_masks",) if quick else ("oracle_masks", "oracle_pose", "geometric"):
             best = None
             for _ in range(1 if quick else 2):
                 t0 = time.perf_counter()

@@ -170,7 +170,7 @@ def gantry_backends(episode):
     from contactflow.extract.robot import RobotBackends
 
     ensure_registered(episode.robot.urdf_path, episode.robot.embodiment)
-    return RobotBackends.preset("oracle", episode)
+    return RobotBackends.preset("oracle_masks", episode)
 
 
 def raising_backends(episode):

@@ -116,14 +116,22 @@ def test_joint_count_not_matching_the_urdf_is_skipped(handmade_episode):
 
 
 def test_gripper_that_never_closes_is_skipped(handmade_episode):
+    """Without open-gripper contact (pushes), a gripper that never closes has nothing to extract."""
     robot = dataclasses.replace(handmade_episode.robot, gripper_state=np.zeros(handmade_episode.num_frames))
-    assert _skip_code(dataclasses.replace(handmade_episode, robot=robot)) == "gripper_never_closes"
+    ep = dataclasses.replace(handmade_episode, robot=robot)
+    assert _skip_code(ep, config=RobotExtractionConfig(open_contact=False)) == "gripper_never_closes"
+    # with it (the default), contact is looked for in every frame near the object
+    res = extract_robot_episode(ep)
+    assert res.qc["phases"] == [] and res.flow.num_points > 0
 
 
 def test_empty_object_mask_is_skipped(handmade_episode):
     seg = handmade_episode.camera_stream().segmentation.read_all().copy()
     seg[seg == 2] = 1  # the cube never appears in the segmentation
-    assert _skip_code(_with_stream(handmade_episode, segmentation=seg)) == "empty_object_mask"
+    ep = _with_stream(handmade_episode, segmentation=seg)
+    # mask-based detection finds no candidate; the pose oracle has the box but no mask inside it
+    assert _skip_code(ep) == "no_candidates"
+    assert _skip_code(ep, backends=RobotBackends.preset("oracle_pose", ep)) == "empty_object_mask"
 
 
 def test_empty_robot_mask_is_skipped(handmade_episode):
@@ -159,7 +167,7 @@ def test_interaction_filter_rejection_is_recorded(handmade_episode):
 
             return FilterDecision(False, 0.0, "test filter says no")
 
-    b = RobotBackends.preset("oracle", handmade_episode)
+    b = RobotBackends.preset("oracle_masks", handmade_episode)
     b.interaction_filter = Disagree()
     res = extract_robot_episode(handmade_episode, backends=b)
     assert res.qc["status"] == "rejected" and res.qc["interaction_filter"]["reason"] == "test filter says no"

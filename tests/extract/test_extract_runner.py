@@ -94,7 +94,10 @@ def test_bad_episodes_are_skipped_with_their_reason(tmp_path, robot_dir):
     never = dataclasses.replace(never, robot=dataclasses.replace(never.robot, gripper_state=np.zeros(never.num_frames)))
     root = tmp_path / "ds"
     write_dataset(root, [good, never], fps=10.0)
-    s = run_extraction(ExtractJob(str(root), str(tmp_path / "out")), progress=False).to_dict()
+    from contactflow.extract.robot import RobotExtractionConfig
+
+    job = ExtractJob(str(root), str(tmp_path / "out"), config=RobotExtractionConfig(open_contact=False))
+    s = run_extraction(job, progress=False).to_dict()
     assert s["status"] == {"done": 1, "skipped": 1}
     assert s["not_done"] == {"skipped:gripper_never_closes": 1}
     qc = json.loads((tmp_path / "out" / "qc" / "never_closes.qc.json").read_text())

@@ -7,7 +7,12 @@ from contactflow.backends.geometric import (
     SupportPlaneDetector3D,
 )
 from contactflow.backends.nouns import BuiltinNounMatcher, SpacyNounExtractor, noun_extractor
-from contactflow.backends.oracle import OracleDetector3D, OracleSegmenter2D
+from contactflow.backends.oracle import (
+    OracleDetector3D,
+    OracleMaskDetector3D,
+    OraclePoseDetector3D,
+    OracleSegmenter2D,
+)
 from contactflow.backends.protocols import (
     Box3D,
     Detector3D,
@@ -16,11 +21,12 @@ from contactflow.backends.protocols import (
     InteractionFilter,
     InteractionSample,
     NounExtractor,
+    ObjectPoseOracle,
     Segmenter2D,
 )
 
 __all__ = [
     "Box3D", "BuiltinNounMatcher", "CroppedCloudSegmenter2D", "Detector3D", "FilterDecision", "FrameObservation",
-    "GeometricInteractionFilter", "InteractionFilter", "InteractionSample", "NounExtractor", "OracleDetector3D",
-    "OracleSegmenter2D", "Segmenter2D", "SpacyNounExtractor", "SupportPlaneDetector3D", "noun_extractor",
+    "GeometricInteractionFilter", "InteractionFilter", "InteractionSample", "NounExtractor", "ObjectPoseOracle", "OracleDetector3D",
+    "OracleMaskDetector3D", "OraclePoseDetector3D", "OracleSegmenter2D", "Segmenter2D", "SpacyNounExtractor", "SupportPlaneDetector3D", "noun_extractor",
 ]

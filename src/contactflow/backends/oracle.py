@@ -1,8 +1,11 @@
-"""Oracle backends: the dataset's own object boxes/meshes and segmentation masks.
+"""Oracle backends, named for what they read from the Episode (simulator ground truth or a
+dataset's annotations); they never look at pixels.
 
-Named for what they are: they read the answer from the Episode (simulator ground truth or a
-dataset's annotations) and never look at pixels. Use them to measure the rest of the pipeline
-and on datasets that ship masks/meshes (the paper skips detection there too).
+- ``oracle_masks`` (``OracleMaskDetector3D``, ``OracleSegmenter2D``): segmentation masks and depth
+  only, the stand-in for SAM3 + a stereo/depth camera. Boxes are fitted to the masked pointmap of
+  the frame they are asked about; nothing about the object's pose, extents or mesh is read.
+- ``oracle_pose`` (``OraclePoseDetector3D``): also the object's ground-truth pose in every frame
+  and its mesh (``ObjectPoseOracle``): the labelled upper bound, not a perception result.
 """
 
 from __future__ import annotations
@@ -11,7 +14,10 @@ import numpy as np
 
 from contactflow.backends.protocols import Box3D, FrameObservation
 from contactflow.core.errors import ValidationError
-from contactflow.data.episode import CameraStream, Episode
+from contactflow.core.transforms import compose, make_pose
+from contactflow.data.episode import CameraStream, Episode, ObjectTrack
+from contactflow.geometry.meshes import fit_box, load_object_mesh
+from contactflow.geometry.surface import sample_surface
 
 
 def noun_matches(noun: str, name: str) -> bool:
@@ -24,10 +30,77 @@ def noun_matches(noun: str, name: str) -> bool:
     return n == name.lower() or n_words[-1] in words or any(w.rstrip("s") == n_words[-1].rstrip("s") for w in words)
 
 
-class OracleDetector3D:
-    """3D boxes from the Episode's objects: mesh + pose, else extents + pose (each only when the
-    box covers the object's segmented points), else a box fitted to the segmented points. Also the
-    object's whole surface (``surface_of``, from the mesh) for the unobserved back side.
+def mesh_box(obj: ObjectTrack, t: int) -> Box3D:
+    """The box of an ObjectTrack's mesh, posed at frame t."""
+    v, _ = load_object_mesh(str(obj.mesh_path), float(obj.mesh_scale))
+    lo, hi = v.min(0), v.max(0)
+    return Box3D(obj.name, compose(obj.poses[t], make_pose(translation=(lo + hi) / 2)), hi - lo)
+
+
+def box_covers_mask(episode: Episode, stream: CameraStream, obj_name: str, box_at, min_fraction: float = 0.6,
+                    margin: float = 0.005) -> bool:
+    """Whether most segmented points of the object (in the first of the first five frames where it
+    is visible) fall inside ``box_at(t)``; True when there is nothing to check against (some
+    datasets' meshes are not expressed in the frame of their poses)."""
+    if stream.segmentation is None or stream.depth is None:
+        return True
+    seg = OracleSegmenter2D(episode, stream.name)
+    for t in range(min(len(stream.depth), 5)):
+        mask = seg.object_mask(obj_name, t)
+        if mask.sum() < 10:
+            continue
+        pm = stream.camera.depth_to_pointmap(np.asarray(stream.depth[t], np.float32))[mask]
+        pts = stream.camera.cam_to_world(pm[np.isfinite(pm).all(1)])
+        return bool(box_at(t).contains(pts, margin).mean() >= min_fraction)
+    return True
+
+
+def _mask_box(episode: Episode, stream: CameraStream, obj_name: str, frame: FrameObservation,
+              source: str) -> Box3D | None:
+    """A box fitted to the object's segmented pointmap points of ``frame`` (None: < 4 points)."""
+    if stream.segmentation is None or frame.pointmap is None:
+        return None
+    mask = OracleSegmenter2D(episode, stream.name).object_mask(obj_name, frame.index)
+    pts = frame.pointmap[mask]
+    pts = pts[np.isfinite(pts).all(1)]
+    if len(pts) < 4:
+        return None
+    T, ext = fit_box(frame.camera.cam_to_world(pts))
+    return Box3D(obj_name, T, ext, 1.0, source)
+
+
+class OracleMaskDetector3D:
+    """``oracle_masks`` 3D boxes: for each object a noun names, a box fitted to its segmented
+    pointmap points in the frame asked about (what SAM3 masks on a depth camera give); the
+    object's pose, extents and mesh are never read.
+
+    Args:
+        episode: the episode whose segmentation is the answer.
+        camera_name: the camera (default: the first static one).
+        all_when_unmatched: when no noun names an object, return every object (the interaction
+            stage then picks the one the TCP enters).
+    """
+
+    name = "oracle_masks"
+
+    def __init__(self, episode: Episode, camera_name: str | None = None, all_when_unmatched: bool = True):
+        self.episode = episode
+        self.stream = episode.camera_stream(camera_name)
+        self.all_when_unmatched = all_when_unmatched
+
+    def detect(self, frame: FrameObservation, nouns: list[str]) -> list[Box3D]:
+        names = [n for n in self.episode.objects if any(noun_matches(k, n) for k in nouns)]
+        if not names and self.all_when_unmatched:
+            names = list(self.episode.objects)
+        boxes = [_mask_box(self.episode, self.stream, n, frame, self.name) for n in names]
+        return [b for b in boxes if b is not None]
+
+
+class OraclePoseDetector3D:
+    """``oracle_pose`` 3D boxes from the Episode's objects: mesh + pose, else extents + pose (each
+    only when the box covers the object's segmented points), else a box fitted to the segmented
+    points. Also the object's whole surface (``surface_at``, from the mesh) for the unobserved
+    back side. Implements ``ObjectPoseOracle``: the upper bound, it reads the object's pose.
 
     Args:
         episode: the episode whose ``objects`` are the answer.
@@ -36,7 +109,7 @@ class OracleDetector3D:
             stage then picks the one the TCP enters).
     """
 
-    name = "oracle"
+    name = "oracle_pose"
 
     def __init__(self, episode: Episode, camera_name: str | None = None, all_when_unmatched: bool = True):
         self.episode = episode
@@ -44,57 +117,47 @@ class OracleDetector3D:
         self.all_when_unmatched = all_when_unmatched
         self._cache: dict = {}
 
-    def _mask_points(self, obj_name: str, frame: FrameObservation) -> np.ndarray | None:
-        if self.stream.segmentation is None or frame.pointmap is None:
-            return None
-        mask = OracleSegmenter2D(self.episode, self.stream.name).object_mask(obj_name, frame.index)
-        pts = frame.pointmap[mask]
-        pts = pts[np.isfinite(pts).all(1)]
-        return frame.camera.cam_to_world(pts) if len(pts) >= 4 else None
-
     def _mesh_consistent(self, obj_name: str, t: int) -> bool:
         """Whether the mesh, posed by the track, covers the object's segmented points (some
         datasets' meshes are not in the frame of their poses; then the mesh is not used)."""
         key = (obj_name, "mesh_ok")
         if key not in self._cache:
-            from contactflow.extract.scene_check import box_covers_mask, mesh_box
-
             obj = self.episode.objects[obj_name]
-            self._cache[key] = box_covers_mask(self, obj_name, lambda t: mesh_box(obj, t))
+            self._cache[key] = box_covers_mask(self.episode, self.stream, obj_name, lambda t: mesh_box(obj, t))
         return self._cache[key]
 
     def _extents_consistent(self, obj_name: str) -> bool:
         key = (obj_name, "extents_ok")
         if key not in self._cache:
-            from contactflow.extract.scene_check import box_covers_mask
-
             obj = self.episode.objects[obj_name]
             self._cache[key] = box_covers_mask(
-                self, obj_name, lambda t: Box3D(obj_name, obj.poses[t], np.asarray(obj.extents, float)))
+                self.episode, self.stream, obj_name, lambda t: Box3D(obj_name, obj.poses[t], np.asarray(obj.extents, float)))
         return self._cache[key]
 
-    def box_of(self, obj_name: str, frame: FrameObservation) -> Box3D | None:
-        from contactflow.extract.scene_check import mesh_box
-        from contactflow.geometry.meshes import fit_box
+    def knows(self, obj_name: str) -> bool:
+        """Whether the episode has a pose track for this object."""
+        return obj_name in self.episode.objects
 
+    def box_at(self, obj_name: str, t: int, camera) -> Box3D | None:
+        """``ObjectPoseOracle``: the object's box at frame t."""
+        return self.box_of(obj_name, FrameObservation(t, None, None, None, camera))
+
+    def surface_at(self, obj_name: str, t: int) -> np.ndarray | None:
+        """``ObjectPoseOracle``: samples of the object's whole surface at frame t (None: no mesh)."""
+        return self.surface_of(obj_name, t)
+
+    def box_of(self, obj_name: str, frame: FrameObservation) -> Box3D | None:
         obj = self.episode.objects[obj_name]
         if obj.mesh_path and self._mesh_consistent(obj_name, frame.index):
             b = mesh_box(obj, frame.index)
             return Box3D(obj_name, b.T_world_box, b.extents, 1.0, self.name)
         if obj.extents is not None and self._extents_consistent(obj_name):
             return Box3D(obj_name, obj.poses[frame.index], np.asarray(obj.extents, float), 1.0, self.name)
-        pts = self._mask_points(obj_name, frame)
-        if pts is None:
-            return None
-        T, ext = fit_box(pts)
-        return Box3D(obj_name, T, ext, 1.0, self.name)
+        return _mask_box(self.episode, self.stream, obj_name, frame, self.name)
 
     def surface_of(self, obj_name: str, t: int, count: int = 4000) -> np.ndarray | None:
         """(count, 3) world-frame samples of the object's whole surface at frame t (from its mesh),
         or None when the dataset has no usable mesh."""
-        from contactflow.geometry.meshes import load_object_mesh
-        from contactflow.geometry.surface import sample_surface
-
         obj = self.episode.objects[obj_name]
         if not obj.mesh_path or not self._mesh_consistent(obj_name, t):
             return None
@@ -113,16 +176,21 @@ class OracleDetector3D:
         return [b for b in boxes if b is not None]
 
 
+OracleDetector3D = OraclePoseDetector3D
+"""Deprecated name of ``OraclePoseDetector3D`` (kept for ``extract.anticipate`` and ``verify.sim``,
+which take the object's mesh at its frame-0 pose on purpose)."""
+
+
 class OracleSegmenter2D:
-    """Masks from the Episode's segmentation: ``object/<name>`` labels (or the object's
-    ``segmentation_id``) for object prompts, ``robot/`` labels for the prompt ``"robot"``.
+    """``oracle_masks`` 2D masks from the Episode's segmentation: ``object/<name>`` labels (or the
+    object's ``segmentation_id``) for object prompts, ``robot/`` labels for the prompt ``"robot"``.
 
     Args:
         episode: the episode with a segmented camera stream.
         camera_name: the camera (default: the first static one).
     """
 
-    name = "oracle"
+    name = "oracle_masks"
 
     def __init__(self, episode: Episode, camera_name: str | None = None):
         self.episode = episode

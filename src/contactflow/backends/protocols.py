@@ -1,8 +1,10 @@
 """Protocols of the learned models extraction uses, and the plain data they exchange.
 
-Each slot has built-ins that run anywhere (``oracle``: the dataset's own masks/boxes;
-``geometric``: classical geometry on the pointmap) and an adapter for the paper's model that
-loads it from a local path (``wilddet3d``, ``sam3``, ``robointer``).
+Each slot has built-ins that run anywhere (``oracle_masks``: the dataset's own masks and depth;
+``oracle_pose``: also the object's pose and mesh, the upper bound; ``geometric``: classical
+geometry on the pointmap) and an adapter for the paper's model that loads it from a local path
+(``wilddet3d``, ``sam3``, ``robointer``). Extra capabilities are protocols of their own
+(``ObjectPoseOracle``), passed in their own slot, never probed for.
 """
 
 from __future__ import annotations
@@ -25,7 +27,8 @@ class Box3D:
         T_world_box: (4, 4) pose of the box center and axes.
         extents: (3,) full side lengths along the box axes, meters.
         score: detector confidence in [0, 1].
-        source: which detector produced it (``"oracle"``, ``"geometric"``, ``"wilddet3d"``).
+        source: which detector produced it (``"oracle_masks"``, ``"oracle_pose"``, ``"geometric"``,
+            ``"wilddet3d"``).
     """
 
     label: str
@@ -167,3 +170,23 @@ class NounExtractor(Protocol):
     name: str
 
     def nouns(self, text: str) -> list[str]: ...
+
+
+@runtime_checkable
+class ObjectPoseOracle(Protocol):
+    """Ground truth of the object's pose in every frame and of its whole surface (a dataset's
+    pose track + mesh). Not perception: the ``oracle_pose`` upper bound uses it."""
+
+    name: str
+
+    def knows(self, obj_name: str) -> bool:
+        """Whether poses of this object are known."""
+        ...
+
+    def box_at(self, obj_name: str, t: int, camera: Camera) -> Box3D | None:
+        """The object's box (world frame) at frame t, or None."""
+        ...
+
+    def surface_at(self, obj_name: str, t: int) -> np.ndarray | None:
+        """(M, 3) world samples of the object's whole surface at frame t, or None (no mesh)."""
+        ...

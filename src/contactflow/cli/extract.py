@@ -23,8 +23,10 @@ def register(subparsers) -> None:
     p.add_argument("--resume", action="store_true", help="continue a previous run into --out")
     p.add_argument("--score", action="store_true",
                    help="score against the dataset's ground-truth contact patch (per embodiment)")
-    p.add_argument("--backends", default="oracle", choices=("oracle", "geometric"),
-                   help="built-in backends: the dataset's own masks/boxes, or classical geometry")
+    p.add_argument("--backends", default="oracle_masks", choices=("oracle_masks", "oracle_pose", "geometric"),
+                   help="built-in backend set: oracle_masks (the dataset's segmentation + depth: the stand-in for "
+                        "SAM3 + stereo), oracle_pose (also the object's ground-truth pose and mesh: an upper bound), "
+                        "geometric (no ground truth)")
     p.add_argument("--nouns", default="auto", choices=("auto", "spacy", "builtin"), help="noun extractor")
     p.add_argument("--camera", default=None, help="camera name (default: the first static camera)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")

@@ -47,7 +47,8 @@ class ExtractJob:
     Attributes:
         dataset: LeRobot dataset folder (with our sidecars: calibration, depth, segmentation).
         out: output folder (flows/, masks/, qc/, manifest.jsonl).
-        backends: ``"oracle"``, ``"geometric"``, or a picklable callable ``episode -> RobotBackends``.
+        backends: a built-in set (``"oracle_masks"``, ``"oracle_pose"``, ``"geometric"``; see
+            ``robot.config.BACKEND_SETS``) or a picklable callable ``episode -> RobotBackends``.
         config: pipeline parameters (a ``RobotExtractionConfig``), None for the defaults.
         score: score each episode against its ``ground_truth["contact_patch"]``.
         nouns: noun extractor choice (``"auto"``, ``"spacy"``, ``"builtin"``).
@@ -55,7 +56,7 @@ class ExtractJob:
 
     dataset: str
     out: str
-    backends: object = "oracle"
+    backends: object = "oracle_masks"
     config: object = None
     score: bool = False
     nouns: str = "auto"

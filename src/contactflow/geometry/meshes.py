@@ -48,9 +48,11 @@ def load_object_mesh(path: str, scale: float = 1.0) -> tuple[np.ndarray, np.ndar
 def fit_box(points_world: np.ndarray, up=(0.0, 0.0, 1.0), floor: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """An oriented box around (N, 3) world points, upright along ``up``.
 
-    The horizontal axes are the principal axes of the points projected on the plane normal to
-    ``up``; the vertical extent runs from ``floor`` (a support height along ``up``, when given)
-    or the lowest point to the highest.
+    The horizontal axes are those of the smallest-area rectangle around the points projected on
+    the plane normal to ``up`` (searched in 1 degree steps; the principal axes of a partially
+    observed box are often diagonal to its faces, giving a box up to 1.4x too wide); the vertical
+    extent runs from ``floor`` (a support height along ``up``, when given) or the lowest point to
+    the highest.
 
     Returns:
         T_world_box: (4, 4) box center and axes.
@@ -64,10 +66,13 @@ def fit_box(points_world: np.ndarray, up=(0.0, 0.0, 1.0), floor: float | None = 
     a /= np.linalg.norm(a)
     b = np.cross(z, a)
     plane = np.stack([pts @ a, pts @ b], 1)
-    c = plane.mean(0)
-    cov = np.cov((plane - c).T) if len(pts) > 2 else np.eye(2)
-    w, vecs = np.linalg.eigh(cov)
-    e1 = vecs[:, 1][0] * a + vecs[:, 1][1] * b
+    sample = plane if len(plane) <= 4000 else plane[np.linspace(0, len(plane) - 1, 4000).astype(np.int64)]
+    ang = np.deg2rad(np.arange(0.0, 90.0, 1.0))
+    dirs = np.stack([np.cos(ang), np.sin(ang)], 1)
+    p1, p2 = sample @ dirs.T, sample @ np.stack([-dirs[:, 1], dirs[:, 0]], 1).T
+    area = np.ptp(p1, axis=0) * np.ptp(p2, axis=0)
+    k = int(np.argmin(area))
+    e1 = dirs[k, 0] * a + dirs[k, 1] * b
     e2 = np.cross(z, e1)
     R = np.stack([e1, e2, z], 1)
     local = pts @ R

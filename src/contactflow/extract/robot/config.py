@@ -7,11 +7,13 @@ from dataclasses import asdict, dataclass, field
 from contactflow.backends import (
     CroppedCloudSegmenter2D,
     GeometricInteractionFilter,
-    OracleDetector3D,
+    OracleMaskDetector3D,
+    OraclePoseDetector3D,
     OracleSegmenter2D,
     SupportPlaneDetector3D,
     noun_extractor,
 )
+from contactflow.backends.protocols import Detector3D, InteractionFilter, NounExtractor, ObjectPoseOracle, Segmenter2D
 from contactflow.core.confidence import ConfidenceParams
 from contactflow.core.errors import ContactFlowError, ValidationError
 from contactflow.extract.hough import HoughParams
@@ -73,6 +75,9 @@ class RobotExtractionConfig:
         min_contact_points: frames with fewer contact points count as no contact.
         min_front_points: a front finger whose observed contact has fewer points also gets the
             back-finger (box) rule's points.
+        open_contact: also look for contact while the gripper is open (pushes, slides): the
+            fingers' surface against the object's points observed in that frame, in a box fitted
+            to them (the object may have moved since the reference frame).
     """
 
     camera: str | None = None
@@ -98,6 +103,7 @@ class RobotExtractionConfig:
     confidence: ConfidenceParams | None = field(default_factory=ConfidenceParams)
     min_contact_points: int = 3
     min_front_points: int = 5
+    open_contact: bool = True
 
     def __post_init__(self):
         for name in ("contact_distance", "approach_margin", "closeness_sigma", "match_radius"):
@@ -118,9 +124,15 @@ class RobotExtractionConfig:
         return asdict(self)
 
 
+BACKEND_SETS = ("oracle_masks", "oracle_pose", "geometric")
+"""Built-in backend sets, named for what they read: ``oracle_masks`` the dataset's segmentation,
+depth and robot description (the stand-in for SAM3 + stereo); ``oracle_pose`` also the object's
+ground-truth pose in every frame and its mesh (the upper bound); ``geometric`` no ground truth."""
+
+
 @dataclass
 class RobotBackends:
-    """The learned-model slots of the pipeline.
+    """The learned-model slots of the pipeline, each typed with its protocol.
 
     Attributes:
         detector: 3D boxes of candidate objects (stage 2).
@@ -129,29 +141,44 @@ class RobotBackends:
             rendered robot alone is used and the IoU check is not made.
         interaction_filter: rejects samples (stage 11); None: no filter.
         nouns: candidate nouns from the task text (stage 1).
+        object_pose: ground truth of the object's pose and surface in every frame (only the
+            ``oracle_pose`` upper bound has one); None for perception.
+        set_name: the preset these came from (``BACKEND_SETS``), or ``"custom"``.
     """
 
-    detector: object
-    object_segmenter: object
-    robot_segmenter: object | None
-    interaction_filter: object | None
-    nouns: object
+    detector: Detector3D
+    object_segmenter: Segmenter2D
+    robot_segmenter: Segmenter2D | None
+    interaction_filter: InteractionFilter | None
+    nouns: NounExtractor
+    object_pose: ObjectPoseOracle | None = None
+    set_name: str = "custom"
 
     @classmethod
     def preset(cls, name: str, episode, camera: str | None = None, nouns: str = "auto") -> RobotBackends:
-        """``"oracle"``: the episode's own boxes/masks (and robot mask); ``"geometric"``: support
-        plane + clustering, cropped-cloud mask, rendered robot only; both with the geometric
-        interaction filter."""
-        if name == "oracle":
+        """A built-in set (``BACKEND_SETS``), each with the geometric interaction filter:
+        ``"oracle_masks"``: the episode's segmentation (object and robot masks) on its depth,
+        boxes fitted to the masked points; ``"oracle_pose"``: also the object's pose and mesh
+        (``ObjectPoseOracle``); ``"geometric"``: support plane + clustering, cropped-cloud mask,
+        the rendered robot only."""
+        if name == "oracle_masks":
             seg = OracleSegmenter2D(episode, camera)
-            return cls(OracleDetector3D(episode, camera), seg, seg, GeometricInteractionFilter(), noun_extractor(nouns))
+            return cls(OracleMaskDetector3D(episode, camera), seg, seg, GeometricInteractionFilter(),
+                       noun_extractor(nouns), None, name)
+        if name == "oracle_pose":
+            seg = OracleSegmenter2D(episode, camera)
+            det = OraclePoseDetector3D(episode, camera)
+            return cls(det, seg, seg, GeometricInteractionFilter(), noun_extractor(nouns), det, name)
         if name == "geometric":
             return cls(SupportPlaneDetector3D(), CroppedCloudSegmenter2D(), None, GeometricInteractionFilter(),
-                       noun_extractor(nouns))
-        raise ValidationError("backends", "'oracle' or 'geometric'", repr(name))
+                       noun_extractor(nouns), None, name)
+        hint = " ('oracle' was split: oracle_masks reads masks + depth, oracle_pose also the object pose)" \
+            if name == "oracle" else ""
+        raise ValidationError("backends", f"one of {BACKEND_SETS}{hint}", repr(name))
 
     def names(self) -> dict:
-        return {k: getattr(v, "name", None) if v is not None else None
+        return {"set": self.set_name, **{k: getattr(v, "name", None) if v is not None else None
                 for k, v in (("detector", self.detector), ("object_segmenter", self.object_segmenter),
                              ("robot_segmenter", self.robot_segmenter),
-                             ("interaction_filter", self.interaction_filter), ("nouns", self.nouns))}
+                             ("interaction_filter", self.interaction_filter), ("nouns", self.nouns),
+                             ("object_pose", self.object_pose))}}

@@ -1,11 +1,20 @@
 """The robot contact-flow extraction pipeline (paper Sec. 3.3.2), stage by stage.
 
-Each stage is a function over plain data in the modules of this package; this file runs them in
-order on an Episode and collects their outputs (``RobotExtraction.stages``), a QC record and
-per-stage timings. Stages: (1) nouns, (2) candidate boxes, (3) interacting object, (4) object
-cloud and mask, (5) robot render + alignment, (6) front/back fingers, (7) finger contact,
-(8) rigid carry while closed, (9) correspondences + Hough smoothing, (10) confidence,
-(11) quality filters, (12) output (``contactflow.extract.robot.output``).
+Each stage is a named function over a small typed state; ``extract_robot_episode`` runs them in
+order. The stage API (also used by inference-time contact flow):
+
+- ``prepare_inputs(episode, cfg, dataset_root) -> EpisodeInputs``: calibration, kinematics,
+  gripper signals, the reference observation (skips bad episodes).
+- ``render_robot(inputs, cfg, robot_segmenter) -> RobotMasks``: stage 5, the robot rendered
+  into every frame and aligned to a detected robot mask.
+- ``find_object(inputs, masks, backends, cfg) -> ObjectScene``: stages 1-4, nouns, candidate
+  boxes, the interacting object, its reference model.
+- ``track_contact(inputs, masks, scene, backends, cfg) -> ContactTrack``: stages 6-8, finger
+  roles, per-frame finger contact (``frame_contact``), the rigid carry while closed.
+- ``contact_flow(inputs, track, backends, cfg, episode_id) -> ContactFlow``: stages 9-10,
+  correspondences, Hough smoothing, confidence.
+- ``quality_filter(inputs, masks, scene, flow, backends, cfg) -> QualityResult``: stage 11.
+- ``build_qc(...) -> dict``: the QC record.
 """
 
 from __future__ import annotations
@@ -15,12 +24,15 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.ndimage import binary_dilation
 
-from contactflow.backends.protocols import Box3D, FrameObservation, InteractionSample
+from contactflow.backends.protocols import Box3D, FilterDecision, FrameObservation, InteractionSample, Segmenter2D
+from contactflow.core.camera import Camera
+from contactflow.core.confidence import modulate_confidence
 from contactflow.core.errors import ValidationError
 from contactflow.core.flow import ContactFlow
-from contactflow.core.transforms import invert, transform_points
-from contactflow.data.episode import Episode
+from contactflow.core.transforms import invert, rotation_angle_between, transform_points
+from contactflow.data.episode import CameraStream, Episode
 from contactflow.extract.robot.config import EpisodeSkipped, RobotBackends, RobotExtractionConfig
 from contactflow.extract.robot.contact import (
     FingerContact,
@@ -29,9 +41,11 @@ from contactflow.extract.robot.contact import (
     front_finger_contact,
     is_front_finger,
 )
-from contactflow.extract.robot.kinematics import episode_kinematics
+from contactflow.extract.robot.kinematics import EpisodeKinematics, episode_kinematics
 from contactflow.extract.robot.render import RobotMeshes, align_to_mask, shift_image
 from contactflow.extract.robot.scene import (
+    Interaction,
+    ObjectModel,
     check_reference_depth,
     current_object_model,
     moved_object_model,
@@ -63,7 +77,9 @@ class RobotExtraction:
     timings: dict = field(default_factory=dict)
 
 
-class _Timer:
+class StageTimer:
+    """Accumulates seconds per stage name (``with timer("7_contact"): ...``)."""
+
     def __init__(self):
         self.seconds: dict[str, float] = {}
 
@@ -77,27 +93,98 @@ class _Timer:
 
 
 def _wrist_moved(T_a: np.ndarray, T_b: np.ndarray, lock_motion: float) -> bool:
-    from contactflow.core.transforms import rotation_angle_between
-
     return bool(np.linalg.norm(T_a[:3, 3] - T_b[:3, 3]) + rotation_angle_between(T_a, T_b) * lock_motion / 0.05
                 > lock_motion)
 
 
-def extract_robot_episode(episode: Episode, config: RobotExtractionConfig | None = None,
-                          backends: RobotBackends | None = None, dataset_root: str | None = None) -> RobotExtraction:
-    """Extract the contact flow of a robot episode.
+# ---------------------------------------------------------------------------------------- state
+@dataclass
+class EpisodeInputs:
+    """What every stage reads: the episode's calibrated stream, kinematics and gripper signals.
 
-    Args:
-        episode: a robot episode with a calibrated static camera, depth and joint states.
-        config: pipeline parameters.
-        backends: the learned-model slots (default: the oracle preset).
-        dataset_root: folder that relative URDF paths of the episode are resolved against.
+    Attributes:
+        stream: the static exocentric camera stream.
+        camera: its calibrated camera.
+        kin: forward kinematics of every frame.
+        state: (T,) gripper state, 0 open .. 1 closed.
+        closed: (T,) bool, state at or above the closing threshold.
+        width: (T,) pad gap (m), or None when not measured.
+        ref: the reference frame index.
+        obs_ref: the reference frame's observation (RGB, depth, pointmap).
+    """
+
+    episode: Episode
+    stream: CameraStream
+    camera: Camera
+    kin: EpisodeKinematics
+    state: np.ndarray
+    closed: np.ndarray
+    width: np.ndarray | None
+    ref: int
+    obs_ref: FrameObservation
+
+    @property
+    def num_frames(self) -> int:
+        return self.episode.num_frames
+
+
+@dataclass
+class RobotMasks:
+    """Stage 5: rendered (and aligned) robot masks, the detected ones, the shifts and IoUs."""
+
+    rendered: np.ndarray
+    detected: np.ndarray | None
+    shifts: np.ndarray
+    ious: np.ndarray
+
+    def robot_at(self, t: int) -> np.ndarray:
+        """(H, W) robot pixels of frame t (the aligned render united with the detection)."""
+        return self.rendered[t] | (self.detected[t] if self.detected is not None else False)
+
+    @property
+    def agent_masks(self) -> np.ndarray:
+        return self.rendered | self.detected if self.detected is not None else self.rendered
+
+
+@dataclass
+class ObjectScene:
+    """Stages 1-4: nouns, candidate boxes, the interacting object and its reference model."""
+
+    nouns: list[str]
+    boxes: list[Box3D]
+    interaction: Interaction
+    noun: str
+    model_ref: ObjectModel
+
+
+@dataclass
+class ContactTrack:
+    """Stages 6-8: per-frame contact points, finger roles and grasp phases."""
+
+    frames: list[FramePoints]
+    roles: list[list[str]]
+    phases: list[dict]
+
+
+@dataclass
+class QualityResult:
+    """Stage 11: the kept flow, the dropped frames and the interaction filter's verdict."""
+
+    flow: ContactFlow
+    dropped: list[dict]
+    decision: FilterDecision | None
+
+
+# ---------------------------------------------------------------------------------------- setup
+def prepare_inputs(episode: Episode, cfg: RobotExtractionConfig, dataset_root: str | None = None,
+                   timer: StageTimer | None = None) -> EpisodeInputs:
+    """Calibration, kinematics, gripper signals and the reference observation.
 
     Raises:
-        EpisodeSkipped: the episode cannot be extracted (``code`` says why; see SKIP_REASONS).
+        EpisodeSkipped: ``missing_calibration`` (or a moving camera), ``gripper_never_closes``
+            (unless ``cfg.open_contact``), ``missing_depth``, ``invalid_depth``.
     """
-    cfg = config or RobotExtractionConfig()
-    timer = _Timer()
+    timer = timer or StageTimer()
     with timer("setup"):
         try:
             stream = episode.camera_stream(cfg.camera)
@@ -107,288 +194,404 @@ def extract_robot_episode(episode: Episode, config: RobotExtractionConfig | None
         if not stream.is_static:
             raise EpisodeSkipped("missing_calibration", f"camera '{stream.name}' moves; the robot pipeline needs a "
                                                         "static exocentric camera")
-        if backends is None:
-            backends = RobotBackends.preset("oracle", episode, stream.name)
     with timer("kinematics"):
         kin = episode_kinematics(episode.robot, cfg.mesh_source, cfg.decimate_cell, dataset_root)
-    robot = episode.robot
     g = kin.spec.gripper
-    T = episode.num_frames
-    H, W = camera.height, camera.width
-    state = np.asarray(robot.gripper_state, float)
+    state = np.asarray(episode.robot.gripper_state, float)
     closed = state >= g.closing_threshold
-    if not closed.any():
+    if not closed.any() and not cfg.open_contact:
         raise EpisodeSkipped("gripper_never_closes", f"gripper_state never reaches the closing threshold "
                                                      f"{g.closing_threshold} (max {state.max():.3f})")
-    width = None if robot.gripper_width is None else np.asarray(robot.gripper_width, float)
+    width = None if episode.robot.gripper_width is None else np.asarray(episode.robot.gripper_width, float)
     if width is not None and not (np.nanmax(width) - np.nanmin(width) > 1e-3):
         width = None  # a constant width carries no information (e.g. not measured)
     ref = int(cfg.reference_frame)
-    if not 0 <= ref < T:
-        raise ValidationError("reference_frame", f"a frame in [0, {T})", repr(ref))
+    if not 0 <= ref < episode.num_frames:
+        raise ValidationError("reference_frame", f"a frame in [0, {episode.num_frames})", repr(ref))
     with timer("observe"):
         obs_ref = observe(stream, ref, camera)
         check_reference_depth(obs_ref, cfg.max_invalid_depth)
+    return EpisodeInputs(episode, stream, camera, kin, state, closed, width, ref, obs_ref)
 
-    # (1) nouns
-    with timer("1_nouns"):
-        nouns = backends.nouns.nouns(episode.language)
 
-    # (5) robot render for every frame (needed for QC, agent masks and to hide the robot from detection)
-    meshes = RobotMeshes.of(kin)
+# ---------------------------------------------------------------------------------------- stage 5
+def render_robot(inp: EpisodeInputs, cfg: RobotExtractionConfig, robot_segmenter: Segmenter2D | None,
+                 timer: StageTimer | None = None) -> RobotMasks:
+    """Stage 5: the robot rendered into every frame; with a robot segmenter, each render is
+    shifted by the integer offset (within ``cfg.align_search_px``) that best matches the mask.
+
+    Raises:
+        EpisodeSkipped: ``empty_robot_mask`` when the segmenter finds the robot in no frame.
+    """
+    timer = timer or StageTimer()
+    T, H, W = inp.num_frames, inp.camera.height, inp.camera.width
+    meshes = RobotMeshes.of(inp.kin)
     rendered = np.zeros((T, H, W), bool)
-    detected = None
     shifts = np.zeros((T, 2), np.int64)
     ious = np.full(T, np.nan)
     with timer("5_render_robot"):
         for t in range(T):
-            rendered[t] = meshes.render(kin, t, camera, cfg.cull_backfaces).mask
-    if backends.robot_segmenter is not None:
-        with timer("5_align_robot"):
-            detected = np.zeros((T, H, W), bool)
-            for t in range(T):
-                frame = obs_ref if t == ref else FrameObservation(t, stream.rgb[t], None, None, camera)
-                detected[t] = np.asarray(backends.robot_segmenter.segment(frame, "robot"), bool)
-            if not detected.any():
-                raise EpisodeSkipped("empty_robot_mask", "the robot segmenter found the robot in no frame")
-            for t in range(T):
-                dy, dx, iou = align_to_mask(rendered[t], detected[t], cfg.align_search_px)
-                shifts[t] = (dy, dx)
-                ious[t] = iou
-                if (dy, dx) != (0, 0):
-                    rendered[t] = shift_image(rendered[t], dy, dx, False)
+            rendered[t] = meshes.render(inp.kin, t, inp.camera, cfg.cull_backfaces).mask
+    if robot_segmenter is None:
+        return RobotMasks(rendered, None, shifts, ious)
+    with timer("5_align_robot"):
+        detected = np.zeros((T, H, W), bool)
+        for t in range(T):
+            frame = inp.obs_ref if t == inp.ref else FrameObservation(t, inp.stream.rgb[t], None, None, inp.camera)
+            detected[t] = np.asarray(robot_segmenter.segment(frame, "robot"), bool)
+        if not detected.any():
+            raise EpisodeSkipped("empty_robot_mask", "the robot segmenter found the robot in no frame")
+        for t in range(T):
+            dy, dx, iou = align_to_mask(rendered[t], detected[t], cfg.align_search_px)
+            shifts[t] = (dy, dx)
+            ious[t] = iou
+            if (dy, dx) != (0, 0):
+                rendered[t] = shift_image(rendered[t], dy, dx, False)
+    return RobotMasks(rendered, detected, shifts, ious)
 
-    # (2) candidate boxes, robot pixels hidden from the detector
+
+# ---------------------------------------------------------------------------------------- stages 1-4
+def find_object(inp: EpisodeInputs, masks: RobotMasks, backends: RobotBackends, cfg: RobotExtractionConfig,
+                timer: StageTimer | None = None) -> ObjectScene:
+    """Stages 1-4: nouns, candidate boxes (robot pixels hidden from the detector), the box the
+    TCP enters, and the object's reference point cloud and mask."""
+    timer = timer or StageTimer()
+    obs_ref, camera = inp.obs_ref, inp.camera
+    with timer("1_nouns"):
+        nouns = backends.nouns.nouns(inp.episode.language)
     with timer("2_detect"):
-        robot_ref = rendered[ref] | (detected[ref] if detected is not None else False)
-        from scipy.ndimage import binary_dilation
-
+        robot_ref = masks.robot_at(inp.ref)
         hide = binary_dilation(robot_ref, iterations=2)
         pm = obs_ref.pointmap.copy()
         pm[hide] = np.nan
-        boxes = backends.detector.detect(FrameObservation(ref, obs_ref.rgb, obs_ref.depth, pm, camera), nouns)
-
-    # (3) interacting object
+        hidden_obs = FrameObservation(inp.ref, obs_ref.rgb, obs_ref.depth, pm, camera)
+        boxes = backends.detector.detect(hidden_obs, nouns)
     with timer("3_interaction"):
-        inter = select_interacting_object(boxes, kin.tcp[:, :3, 3], closed, cfg.entry_margin)
-        noun = inter.box.label if inter.box.label in nouns or not nouns else (
-            next((n for n in nouns if n.split()[-1] in inter.box.label), nouns[-1]))
-
-    # (4) object cloud and mask
+        near = inp.closed if inp.closed.any() else np.ones_like(inp.closed)
+        inter = select_interacting_object(boxes, inp.kin.tcp[:, :3, 3], near, cfg.entry_margin)
+        label = inter.box.label
+        noun = label if label in nouns or not nouns else (
+            next((n for n in nouns if n.split()[-1] in label), nouns[-1]))
     with timer("4_object"):
         obj_mask = np.asarray(backends.object_segmenter.segment(obs_ref, noun, inter.box), bool) & ~robot_ref
-        model_ref = object_model_from_observation(FrameObservation(ref, obs_ref.rgb, obs_ref.depth, pm, camera),
-                                                  obj_mask, inter.box)
+        model_ref = object_model_from_observation(hidden_obs, obj_mask, inter.box)
+    return ObjectScene(nouns, boxes, inter, noun, model_ref)
 
-    # (6-8) per frame: finger roles, contact, rigid carry
-    fingers = [FingerGeometry.of(kin, links, cfg.finger_samples, seed=i) for i, links in enumerate(kin.finger_links)]
-    frames = [FramePoints() for _ in range(T)]
-    roles: list[list[str]] = [[] for _ in range(T)]
-    phases: list[dict] = []
-    obj = model_ref
-    carry = None  # dict(lock=t, points=FramePoints at lock, T_lock=tcp)
-    first_contact = None
-    armed = True
-    phase_id = 0
-    closed_from = None  # first frame of the current closed run (the object may move with the wrist from here)
-    oracle_boxes = getattr(backends.detector, "box_of", None)
 
-    oracle_surfaces = getattr(backends.detector, "surface_of", None)
+# ---------------------------------------------------------------------------------------- stages 6-8
+@dataclass
+class _GraspState:
+    """The per-frame state machine of stages 6-8 (first contact, lock, carry, release)."""
 
-    def oracle_surface(t):
-        if oracle_surfaces is None or inter.box.label not in getattr(backends.detector.episode, "objects", {}):
-            return None
-        return oracle_surfaces(inter.box.label, t)
-
-    def oracle_box(t):
-        # a detector that knows the object's box in every frame (the oracle) gives it; others do not
-        if oracle_boxes is None or inter.box.label not in getattr(backends.detector.episode, "objects", {}):
-            return None
-        return oracle_boxes(inter.box.label, FrameObservation(t, None, None, None, camera))
+    obj: ObjectModel
+    carry: dict | None = None  # points (FramePoints at the lock), T_lock, lock, model, width, max_state
+    first_contact: tuple[int, np.ndarray] | None = None
+    armed: bool = True
+    phase_id: int = 0
+    closed_from: int | None = None  # first frame of the current closed run
     prev_free: tuple[int, FramePoints] | None = None  # last contact set of the static grasp
+
+
+def _carried(points: FramePoints, M: np.ndarray, lock: int) -> FramePoints:
+    return FramePoints(transform_points(M, points.points), points.agents, points.keys, points.weights,
+                       carried_from=lock)
+
+
+def _carry_step(inp: EpisodeInputs, cfg: RobotExtractionConfig, gs: _GraspState, track: ContactTrack, t: int,
+                n_fingers: int) -> bool:
+    """Stage 8 while carrying: move the locked set with the grip frame, or end the carry when
+    the gripper opened. True when frame t is done (carried)."""
+    c = gs.carry
+    c["max_state"] = max(c["max_state"], float(inp.state[t - 1]))
+    w = inp.width
+    opened = (not inp.closed[t] or inp.state[t] < c["max_state"] - cfg.release_state_drop
+              or (c["width"] is not None and np.isfinite(w[t]) and w[t] > c["width"] + cfg.release_opening))
+    grip = inp.kin.grip
+    if not opened:
+        track.frames[t] = _carried(c["points"], grip[t] @ invert(c["T_lock"]), c["lock"])
+        track.frames[t - 1].motion = grip[t] @ invert(grip[t - 1]) if len(track.frames[t - 1]) else None
+        track.roles[t] = ["carried"] * n_fingers
+        return True
+    gs.obj = moved_object_model(c["model"], grip[t - 1] @ invert(c["T_lock"]), inp.camera, t)
+    track.phases[-1]["release_frame"] = t
+    gs.carry, gs.first_contact, gs.armed = None, None, False
+    gs.phase_id += 1
+    return False
+
+
+def _start_carry(inp: EpisodeInputs, gs: _GraspState, track: ContactTrack, t: int, n_fingers: int) -> None:
+    """Stage 8: the wrist moved after the first contact: lock the last static contact set."""
+    lock_t, pts = gs.prev_free
+    grip = inp.kin.grip
+    gs.carry = {"points": pts, "T_lock": grip[lock_t].copy(), "lock": lock_t, "model": gs.obj,
+                "width": None if inp.width is None else float(inp.width[lock_t]), "max_state": float(inp.state[lock_t])}
+    track.phases[-1]["lock_frame"] = lock_t
+    M = grip[t] @ invert(gs.carry["T_lock"])
+    track.frames[t] = _carried(pts, M, lock_t)
+    track.frames[t - 1].motion = M if lock_t == t - 1 else None
+    track.roles[t] = ["carried"] * n_fingers
+    gs.prev_free = None
+
+
+def _box_of_points(label: str, points_world: np.ndarray, source: str) -> Box3D | None:
+    from contactflow.geometry.meshes import fit_box
+
+    if len(points_world) < 8:
+        return None
+    T, ext = fit_box(points_world)
+    return Box3D(label, T, ext, 1.0, source)
+
+
+def _object_now(inp: EpisodeInputs, masks: RobotMasks, scene: ObjectScene, backends: RobotBackends,
+                gs: _GraspState, t: int, cfg: RobotExtractionConfig) -> tuple[ObjectModel, np.ndarray | None] | None:
+    """Stage 7 input: the object as seen in frame t (None: the TCP is not at the object)."""
+    kin, label = inp.kin, scene.interaction.box.label
+    obj = gs.obj
+    pose = backends.object_pose if backends.object_pose is not None and backends.object_pose.knows(label) else None
+    closed = bool(inp.closed[t])
+    carried_box = obj.box
+    if closed and gs.closed_from is not None:
+        carried_box = Box3D(obj.box.label, kin.grip[t] @ invert(kin.grip[gs.closed_from]) @ obj.box.T_world_box,
+                            obj.box.extents, obj.box.score, obj.box.source)
+    box_t = (pose.box_at(label, t, inp.camera) if pose is not None else None) or obj.box
+    # contact is looked for only while the TCP is at the object (where it rests, where it would
+    # be if it moved with the closed gripper, or where the pose oracle says it is)
+    tcp_t = kin.tcp[t, :3, 3][None]
+    if min(b.distance(tcp_t)[0] for b in (obj.box, carried_box, box_t)) > cfg.approach_margin + (
+            0.0 if closed else 0.5 * kin.spec.gripper.open_width):
+        return None
+    obs_t = inp.obs_ref if t == inp.ref else observe(inp.stream, t, inp.camera)
+    robot_t = masks.robot_at(t)
+    mask_t = np.asarray(backends.object_segmenter.segment(obs_t, scene.noun, box_t), bool)
+    if carried_box is not obj.box and pose is None:
+        mask_c = np.asarray(backends.object_segmenter.segment(obs_t, scene.noun, carried_box), bool)
+        if (mask_c & ~robot_t).sum() > (mask_t & ~robot_t).sum():
+            mask_t, box_t = mask_c, carried_box
+    if not closed and pose is None:
+        # open gripper: the object may have been pushed away from the reference box; take the
+        # box of what is observed under the mask now
+        pm = obs_t.pointmap[mask_t & ~robot_t]
+        pm = pm[np.isfinite(pm).all(1)]
+        fitted = _box_of_points(label, inp.camera.cam_to_world(pm), "observed") if len(pm) else None
+        box_t = fitted or box_t
+    obj_t = current_object_model(obs_t, mask_t & ~robot_t, obj, robot_t, box_t)
+    surface = pose.surface_at(label, t) if pose is not None else None
+    return obj_t, surface
+
+
+def frame_contact(inp: EpisodeInputs, masks: RobotMasks, fingers: list[FingerGeometry], obj_t: ObjectModel,
+                  fallback: ObjectModel, surface: np.ndarray | None, t: int, phase_id: int,
+                  cfg: RobotExtractionConfig, observed_only: bool = False) -> tuple[FramePoints, list[str]]:
+    """Stages 6-7 for one frame: each finger's role (front/back) and contact points.
+
+    Front finger: observed object points near its surface; back finger: its rendered depth
+    inside the object mask and its surface samples near the box (or, with a pose oracle, the
+    mesh samples near it). ``observed_only`` (open gripper): every finger takes only observed
+    object points near its surface (no box rule: an open finger beside the object is not
+    pressed against its unobserved side). Returns the frame's points (empty below
+    ``cfg.min_contact_points``) and the roles.
+    """
+    kin, camera = inp.kin, inp.camera
+    H, W = camera.height, camera.width
+    pts, ags, keys, dists, roles = [], [], [], [], []
+    for i, fg in enumerate(fingers):
+        samples = fg.samples_world(kin, t)
+        front = is_front_finger(fg.pad_center_world(kin, t), obj_t if len(obj_t.points_world) else fallback, camera)
+        roles.append("front" if front else "back")
+        r = fg.render(kin, t, camera)
+        dy, dx = masks.shifts[t]
+        depth_i = r.depth if (dy, dx) == (0, 0) else shift_image(r.depth, int(dy), int(dx), np.inf)
+        if not len(obj_t.points_world):
+            c = FingerContact.none()
+        elif front or observed_only:
+            c = front_finger_contact(samples, obj_t, cfg.contact_distance)
+            c.keys[:] = c.keys + phase_id * H * W
+            if len(c) < cfg.min_front_points and not observed_only:
+                # the face under this finger is barely observed (e.g. the object was picked up
+                # while the fingers were still closing): use the box rule too
+                b = back_finger_contact(depth_i, samples, obj_t, camera, cfg.contact_distance, surface)
+                c = FingerContact(np.concatenate([c.points_world, b.points_world]),
+                                  np.concatenate([c.distance, b.distance]), np.concatenate([c.keys, b.keys]))
+        else:
+            c = back_finger_contact(depth_i, samples, obj_t, camera, cfg.contact_distance, surface)
+        pts.append(c.points_world)
+        ags.append(np.full(len(c), i, np.int16))
+        keys.append(c.keys)
+        dists.append(c.distance)
+    fp = FramePoints(np.concatenate(pts), np.concatenate(ags), np.concatenate(keys),
+                     np.exp(-0.5 * (np.concatenate(dists) / cfg.closeness_sigma) ** 2))
+    return (fp if len(fp) >= cfg.min_contact_points else FramePoints()), roles
+
+
+def track_contact(inp: EpisodeInputs, masks: RobotMasks, scene: ObjectScene, backends: RobotBackends,
+                  cfg: RobotExtractionConfig, timer: StageTimer | None = None) -> ContactTrack:
+    """Stages 6-8 over all frames: per-frame contact while the gripper is closed (and, with
+    ``cfg.open_contact``, while open near the object); once the wrist moves after a grasp's first
+    contact, that grasp's last static contact set is carried rigidly with the grip frame until
+    the gripper opens."""
+    timer = timer or StageTimer()
+    T = inp.num_frames
+    fingers = [FingerGeometry.of(inp.kin, links, cfg.finger_samples, seed=i)
+               for i, links in enumerate(inp.kin.finger_links)]
+    track = ContactTrack([FramePoints() for _ in range(T)], [[] for _ in range(T)], [])
+    gs = _GraspState(scene.model_ref)
     for t in range(T):
-        if carry is not None:
+        if gs.carry is not None:
             with timer("8_carry"):
-                carry["max_state"] = max(carry["max_state"], float(state[t - 1]))
-                opened = (not closed[t] or state[t] < carry["max_state"] - cfg.release_state_drop
-                          or (carry["width"] is not None and np.isfinite(width[t])
-                              and width[t] > carry["width"] + cfg.release_opening))
-                if not opened:
-                    lock_pts: FramePoints = carry["points"]
-                    M = kin.grip[t] @ invert(carry["T_lock"])
-                    frames[t] = FramePoints(transform_points(M, lock_pts.points), lock_pts.agents, lock_pts.keys,
-                                            lock_pts.weights, carried_from=carry["lock"])
-                    frames[t - 1].motion = kin.grip[t] @ invert(kin.grip[t - 1]) if len(frames[t - 1]) else None
-                    roles[t] = ["carried"] * len(fingers)
+                if _carry_step(inp, cfg, gs, track, t, len(fingers)):
                     continue
-                moved = kin.grip[t - 1] @ invert(carry["T_lock"])
-                obj = moved_object_model(carry["model"], moved, camera, t)
-                phases[-1]["release_frame"] = t
-                carry = None
-                first_contact = None
-                armed = False
-                phase_id += 1
-        if not closed[t]:
-            armed = True
-            first_contact = None
-            prev_free = None
-            closed_from = None
-            continue
-        if closed_from is None:
-            closed_from = t
-        if armed and first_contact is not None and prev_free is not None and \
-                _wrist_moved(kin.grip[t], first_contact[1], cfg.lock_motion):
-            # the object may move from here on: carry the last contact set of the static grasp
-            lock_t, prev_free = prev_free
-            carry = {"points": prev_free, "T_lock": kin.grip[lock_t].copy(), "lock": lock_t, "model": obj,
-                     "width": None if width is None else float(width[lock_t]), "max_state": float(state[lock_t])}
-            phases[-1]["lock_frame"] = lock_t
-            M = kin.grip[t] @ invert(carry["T_lock"])
-            frames[t] = FramePoints(transform_points(M, prev_free.points), prev_free.agents, prev_free.keys,
-                                    prev_free.weights, carried_from=lock_t)
-            frames[t - 1].motion = M if lock_t == t - 1 else None
-            roles[t] = ["carried"] * len(fingers)
-            prev_free = None
+        closed = bool(inp.closed[t])
+        if not closed:
+            gs.armed, gs.first_contact, gs.prev_free, gs.closed_from = True, None, None, None
+            if not cfg.open_contact:
+                continue
+        elif gs.closed_from is None:
+            gs.closed_from = t
+        if closed and gs.armed and gs.first_contact is not None and gs.prev_free is not None and \
+                _wrist_moved(inp.kin.grip[t], gs.first_contact[1], cfg.lock_motion):
+            _start_carry(inp, gs, track, t, len(fingers))
             continue
         with timer("7_object_now"):
-            carried_box = Box3D(obj.box.label, kin.grip[t] @ invert(kin.grip[closed_from]) @ obj.box.T_world_box,
-                                obj.box.extents, obj.box.score, obj.box.source) if closed_from is not None else obj.box
-            box_t = oracle_box(t) or obj.box
-        # contact is looked for only while the TCP is at the object (where it rests, where it
-        # would be if it moved with the closed gripper, or where the oracle says it is)
-        tcp_t = kin.tcp[t, :3, 3][None]
-        if min(b.distance(tcp_t)[0] for b in (obj.box, carried_box, box_t)) > cfg.approach_margin:
+            now = _object_now(inp, masks, scene, backends, gs, t, cfg)
+        if now is None:
             continue
-        with timer("7_object_now"):
-            obs_t = obs_ref if t == ref else observe(stream, t, camera)
-            robot_t = rendered[t] | (detected[t] if detected is not None else False)
-            mask_t = np.asarray(backends.object_segmenter.segment(obs_t, noun, box_t), bool)
-            if carried_box is not obj.box and oracle_box(t) is None:
-                mask_c = np.asarray(backends.object_segmenter.segment(obs_t, noun, carried_box), bool)
-                if (mask_c & ~robot_t).sum() > (mask_t & ~robot_t).sum():
-                    mask_t, box_t = mask_c, carried_box
-            obj_t = current_object_model(obs_t, mask_t & ~robot_t, obj, robot_t, box_t)
-            surface_t = oracle_surface(t)
         with timer("7_contact"):
-            pts, ags, keys, dists = [], [], [], []
-            center_z = []
-            for i, fg in enumerate(fingers):
-                samples = fg.samples_world(kin, t)
-                front = is_front_finger(fg.pad_center_world(kin, t), obj_t if len(obj_t.points_world) else obj, camera)
-                roles[t].append("front" if front else "back")
-                r = fg.render(kin, t, camera)
-                dy, dx = shifts[t]
-                depth_i = r.depth if (dy, dx) == (0, 0) else shift_image(r.depth, int(dy), int(dx), np.inf)
-                if not len(obj_t.points_world):
-                    c = FingerContact.none()
-                elif front:
-                    c = front_finger_contact(samples, obj_t, cfg.contact_distance)
-                    c.keys[:] = c.keys + phase_id * H * W
-                    if len(c) < cfg.min_front_points:
-                        # the face under this finger is barely observed (e.g. the object was
-                        # picked up while the fingers were still closing): use the box rule too
-                        b = back_finger_contact(depth_i, samples, obj_t, camera, cfg.contact_distance, surface_t)
-                        c = FingerContact(np.concatenate([c.points_world, b.points_world]),
-                                          np.concatenate([c.distance, b.distance]), np.concatenate([c.keys, b.keys]))
-                else:
-                    c = back_finger_contact(depth_i, samples, obj_t, camera, cfg.contact_distance, surface_t)
-                pts.append(c.points_world)
-                ags.append(np.full(len(c), i, np.int16))
-                keys.append(c.keys)
-                dists.append(c.distance)
-                center_z.append(float(camera.world_to_cam(samples.mean(0)[None])[0, 2]))
-            fp = FramePoints(np.concatenate(pts), np.concatenate(ags), np.concatenate(keys),
-                             np.exp(-0.5 * (np.concatenate(dists) / cfg.closeness_sigma) ** 2))
-            if len(fp) < cfg.min_contact_points:
-                fp = FramePoints()
+            fp, track.roles[t] = frame_contact(inp, masks, fingers, now[0], gs.obj, now[1], t, gs.phase_id, cfg,
+                                               observed_only=not closed)
         if not len(fp):
             continue
-        if armed and first_contact is None:
-            first_contact = (t, kin.grip[t].copy())
-            phases.append({"phase": phase_id, "first_contact_frame": t, "lock_frame": None, "release_frame": None})
-        frames[t] = fp
-        prev_free = (t, fp)
+        track.frames[t] = fp
+        if not closed:
+            continue  # open-gripper contact (a push) is per frame: no grasp phase, no carry
+        if gs.armed and gs.first_contact is None:
+            gs.first_contact = (t, inp.kin.grip[t].copy())
+            track.phases.append({"phase": gs.phase_id, "first_contact_frame": t, "lock_frame": None,
+                                 "release_frame": None})
+        gs.prev_free = (t, fp)
+    return track
 
-    # (9) correspondences and Hough smoothing
+
+# ---------------------------------------------------------------------------------------- stages 9-11
+def contact_flow(inp: EpisodeInputs, track: ContactTrack, backends: RobotBackends, cfg: RobotExtractionConfig,
+                 timer: StageTimer | None = None) -> ContactFlow:
+    """Stages 9-10: correspondences, Hough smoothing, base confidence and its modulation (camera frame)."""
+    timer = timer or StageTimer()
+    frames = track.frames
     with timer("9_tracks"):
         ids = assign_track_ids(frames, cfg.match_radius)
-        disp, exact = displacements(frames, ids, cfg.match_radius, cfg.hough)
-
-    # (10) confidence: base closeness, then the core modulation
+        disp, _ = displacements(frames, ids, cfg.match_radius, cfg.hough)
     with timer("10_confidence"):
         packed = [np.concatenate([f.points, d, np.clip(f.weights, 0, 1)[:, None]], 1).astype(np.float32)
                   if len(f) else np.zeros((0, 7), np.float32) for f, d in zip(frames, disp)]
-        meta = {"source_episode": episode.episode_id, "extractor": EXTRACTOR, "embodiment": kin.spec.name,
+        meta = {"source_episode": inp.episode.episode_id, "extractor": EXTRACTOR, "embodiment": inp.kin.spec.name,
                 "backends": backends.names(), "noun_extractor": backends.nouns.name}
-        flow_world = ContactFlow.from_frames(packed, episode.fps, camera, ids, [f.agents for f in frames],
-                                             agents=tuple(g.finger_labels), coordinate_frame="world", metadata=meta)
-        flow = flow_world.to_camera(camera)
+        flow_world = ContactFlow.from_frames(packed, inp.episode.fps, inp.camera, ids, [f.agents for f in frames],
+                                             agents=tuple(inp.kin.spec.gripper.finger_labels),
+                                             coordinate_frame="world", metadata=meta)
+        flow = flow_world.to_camera(inp.camera)
         if cfg.confidence is not None and flow.num_points:
-            from contactflow.core.confidence import modulate_confidence
-
             flow = modulate_confidence(flow, cfg.confidence)
+    return flow
 
-    # (11) quality filters
-    with timer("11_quality"):
-        dropped = []
-        contact_frames = flow.counts > 0
-        if detected is not None:
-            for t in range(T):
-                big = rendered[t].sum() >= cfg.qc_min_pixels or detected[t].sum() >= cfg.qc_min_pixels
-                if big and ious[t] < cfg.qc_min_iou:
-                    dropped.append({"frame": t, "reason": "robot_mask_iou", "iou": round(float(ious[t]), 4)})
-        drop_frames = np.array([d["frame"] for d in dropped], np.int64)
-        n_contact = int(contact_frames.sum())
-        n_dropped_contact = int(contact_frames[drop_frames].sum()) if len(drop_frames) else 0
-        if n_contact and n_dropped_contact / n_contact > cfg.max_dropped_fraction:
-            raise EpisodeSkipped("too_many_dropped_frames",
-                                 f"{n_dropped_contact} of {n_contact} contact frames fail the robot-mask IoU check "
-                                 f"(< {cfg.qc_min_iou})")
-        if len(drop_frames):
-            keep = ~np.isin(flow.frame_index, drop_frames)
-            flow = flow.select(keep)
-        if flow.num_points == 0:
-            raise EpisodeSkipped("no_contact", "no contact point was found in any frame")
-        decision = None
-        if backends.interaction_filter is not None:
-            sample = InteractionSample(episode.episode_id, episode.language, flow.counts > 0, state,
-                                       inter.tcp_distance, g.closing_threshold)
-            decision = backends.interaction_filter.judge(sample)
 
-    agent_masks = rendered | detected if detected is not None else rendered
-    counts = flow.counts
+def quality_filter(inp: EpisodeInputs, masks: RobotMasks, scene: ObjectScene, flow: ContactFlow,
+                   backends: RobotBackends, cfg: RobotExtractionConfig) -> QualityResult:
+    """Stage 11: drop frames whose rendered-vs-detected robot mask IoU is low; ask the
+    interaction filter.
+
+    Raises:
+        EpisodeSkipped: ``too_many_dropped_frames``, ``no_contact``.
+    """
+    dropped = []
+    contact_frames = flow.counts > 0
+    if masks.detected is not None:
+        for t in range(inp.num_frames):
+            big = masks.rendered[t].sum() >= cfg.qc_min_pixels or masks.detected[t].sum() >= cfg.qc_min_pixels
+            if big and masks.ious[t] < cfg.qc_min_iou:
+                dropped.append({"frame": t, "reason": "robot_mask_iou", "iou": round(float(masks.ious[t]), 4)})
+    drop_frames = np.array([d["frame"] for d in dropped], np.int64)
+    n_contact = int(contact_frames.sum())
+    n_dropped_contact = int(contact_frames[drop_frames].sum()) if len(drop_frames) else 0
+    if n_contact and n_dropped_contact / n_contact > cfg.max_dropped_fraction:
+        raise EpisodeSkipped("too_many_dropped_frames",
+                             f"{n_dropped_contact} of {n_contact} contact frames fail the robot-mask IoU check "
+                             f"(< {cfg.qc_min_iou})")
+    if len(drop_frames):
+        flow = flow.select(~np.isin(flow.frame_index, drop_frames))
+    if flow.num_points == 0:
+        raise EpisodeSkipped("no_contact", "no contact point was found in any frame")
+    decision = None
+    if backends.interaction_filter is not None:
+        sample = InteractionSample(inp.episode.episode_id, inp.episode.language, flow.counts > 0, inp.state,
+                                   scene.interaction.tcp_distance, inp.kin.spec.gripper.closing_threshold)
+        decision = backends.interaction_filter.judge(sample)
+    return QualityResult(flow, dropped, decision)
+
+
+def build_qc(inp: EpisodeInputs, masks: RobotMasks, scene: ObjectScene, track: ContactTrack, quality: QualityResult,
+             backends: RobotBackends, timings: dict) -> dict:
+    """The episode's QC record (JSON-serializable): what ran, what was found, what was dropped."""
+    counts = quality.flow.counts
     active = np.nonzero(counts > 0)[0]
-    qc = {
-        "episode_id": episode.episode_id,
-        "embodiment": kin.spec.name,
-        "camera": stream.name,
-        "frames": T,
+    inter, decision, det = scene.interaction, quality.decision, masks.detected
+    return {
+        "episode_id": inp.episode.episode_id,
+        "embodiment": inp.kin.spec.name,
+        "camera": inp.stream.name,
+        "frames": inp.num_frames,
         "backends": backends.names(),
-        "nouns": nouns,
+        "nouns": scene.nouns,
         "noun_extractor": backends.nouns.name,
-        "candidates": [b.to_dict() for b in boxes],
-        "interacting_object": {"label": inter.box.label, "noun": noun, "entry_frame": inter.entry_frame,
+        "candidates": [b.to_dict() for b in scene.boxes],
+        "interacting_object": {"label": inter.box.label, "noun": scene.noun, "entry_frame": inter.entry_frame,
                                "box": inter.box.to_dict()},
-        "object_points": int(len(model_ref.points_world)),
-        "object_mask_pixels": int(model_ref.mask.sum()),
-        "phases": phases,
-        "finger_roles": {str(t): r for t, r in enumerate(roles) if r},
-        "robot_mask": {"checked": detected is not None,
-                       "iou_mean": None if detected is None else float(np.nanmean(ious)),
-                       "iou_min": None if detected is None else float(np.nanmin(ious)),
-                       "max_shift_px": int(np.abs(shifts).max())},
-        "dropped_frames": dropped,
+        "object_points": int(len(scene.model_ref.points_world)),
+        "object_mask_pixels": int(scene.model_ref.mask.sum()),
+        "phases": track.phases,
+        "finger_roles": {str(t): r for t, r in enumerate(track.roles) if r},
+        "robot_mask": {"checked": det is not None,
+                       "iou_mean": None if det is None else float(np.nanmean(masks.ious)),
+                       "iou_min": None if det is None else float(np.nanmin(masks.ious)),
+                       "max_shift_px": int(np.abs(masks.shifts).max())},
+        "dropped_frames": quality.dropped,
         "contact_frames": int((counts > 0).sum()),
         "first_contact_frame": int(active[0]) if active.size else None,
         "last_contact_frame": int(active[-1]) if active.size else None,
-        "points": int(flow.num_points),
+        "points": int(quality.flow.num_points),
         "interaction_filter": None if decision is None else {
             "name": backends.interaction_filter.name, "accepted": decision.accepted, "score": decision.score,
             "reason": decision.reason, "details": decision.details},
         "status": "done" if decision is None or decision.accepted else "rejected",
-        "timings_s": {k: round(v, 5) for k, v in timer.seconds.items()},
+        "timings_s": {k: round(v, 5) for k, v in timings.items()},
     }
-    stages = {"nouns": nouns, "boxes": boxes, "interaction": inter, "object": model_ref, "roles": roles,
-              "shifts": shifts, "ious": ious, "rendered_masks": rendered, "detected_masks": detected,
-              "frame_points": frames}
-    return RobotExtraction(flow, agent_masks, qc, stages, timer.seconds)
+
+
+def extract_robot_episode(episode: Episode, config: RobotExtractionConfig | None = None,
+                          backends: RobotBackends | None = None, dataset_root: str | None = None) -> RobotExtraction:
+    """Extract the contact flow of a robot episode (the stages above, in order).
+
+    Args:
+        episode: a robot episode with a calibrated static camera, depth and joint states.
+        config: pipeline parameters.
+        backends: the learned-model slots (default: the ``oracle_masks`` set).
+        dataset_root: folder that relative URDF paths of the episode are resolved against.
+
+    Raises:
+        EpisodeSkipped: the episode cannot be extracted (``code`` says why; see SKIP_REASONS).
+    """
+    cfg = config or RobotExtractionConfig()
+    timer = StageTimer()
+    inp = prepare_inputs(episode, cfg, dataset_root, timer)
+    if backends is None:
+        backends = RobotBackends.preset("oracle_masks", episode, inp.stream.name)
+    masks = render_robot(inp, cfg, backends.robot_segmenter, timer)
+    scene = find_object(inp, masks, backends, cfg, timer)
+    track = track_contact(inp, masks, scene, backends, cfg, timer)
+    flow = contact_flow(inp, track, backends, cfg, timer)
+    with timer("11_quality"):
+        quality = quality_filter(inp, masks, scene, flow, backends, cfg)
+    qc = build_qc(inp, masks, scene, track, quality, backends, timer.seconds)
+    stages = {"nouns": scene.nouns, "boxes": scene.boxes, "interaction": scene.interaction, "object": scene.model_ref,
+              "roles": track.roles, "shifts": masks.shifts, "ious": masks.ious, "rendered_masks": masks.rendered,
+              "detected_masks": masks.detected, "frame_points": track.frames}
+    return RobotExtraction(quality.flow, masks.agent_masks, qc, stages, timer.seconds)
