@@ -27,6 +27,11 @@ def register(subparsers) -> None:
                    help="built-in backend set: oracle_masks (the dataset's segmentation + depth: the stand-in for "
                         "SAM3 + stereo), oracle_pose (also the object's ground-truth pose and mesh: an upper bound), "
                         "geometric (no ground truth)")
+    p.add_argument("--noise", default="none",
+                   help="sensor noise applied after loading (ground truth unchanged): 'none', 'default' "
+                        "(sim.noise.DEFAULT_NOISE), or key=value,... of sim.noise.SensorNoise fields")
+    p.add_argument("--no-baselines", action="store_true",
+                   help="with --score: do not also score the kinematics-only baseline and the oracle_pose bound")
     p.add_argument("--nouns", default="auto", choices=("auto", "spacy", "builtin"), help="noun extractor")
     p.add_argument("--camera", default=None, help="camera name (default: the first static camera)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -36,7 +41,7 @@ def register(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     job = ExtractJob(args.dataset, args.out, args.backends, RobotExtractionConfig(camera=args.camera),
-                     args.score, args.nouns)
+                     args.score, args.nouns, baselines=not args.no_baselines, noise=parse_noise(args.noise))
     summary = run_extraction(job, workers=args.workers, ray_address=args.ray_address, resume=args.resume,
                              progress=not args.no_progress).to_dict()
     if args.json:
@@ -48,9 +53,57 @@ def run(args: argparse.Namespace) -> int:
               f"({summary['processed_now']} processed now, {summary['wall_seconds']:.1f} s) -> {args.out}")
         for k, v in summary["not_done"].items():
             print(f"  {k}: {v}")
-        for emb, s in summary.get("score", {}).items():
-            print(f"  score[{emb}]: F1@1cm {s.get('f1_at_1cm', 0):.3f}  F1@5mm {s.get('f1_at_5mm', 0):.3f}  "
-                  f"onset |err| {s.get('onset_frame_error_abs_mean')}  release |err| "
-                  f"{s.get('release_frame_error_abs_mean')}  disp err {s.get('displacement_error_mm')} mm "
-                  f"({s['episodes']} episodes)")
+        if "score" in summary:
+            print(score_table(summary, args.backends))
     return 0 if summary["status"].get("failed", 0) == 0 else 1
+
+
+def parse_noise(text: str):
+    """``none`` -> None, ``default`` -> DEFAULT_NOISE, ``key=value,...`` -> SensorNoise(...)."""
+    from dataclasses import fields
+
+    from contactflow.core.errors import ValidationError
+    from contactflow.sim.noise import DEFAULT_NOISE, SensorNoise
+
+    if text in ("", "none"):
+        return None
+    if text == "default":
+        return DEFAULT_NOISE
+    kinds = {f.name: f.type for f in fields(SensorNoise)}
+    kw = {}
+    for part in text.split(","):
+        key, _, val = part.partition("=")
+        if key not in kinds or not val:
+            raise ValidationError("--noise", f"'none', 'default' or key=value pairs of {sorted(kinds)}", repr(part))
+        kw[key] = int(val) if kinds[key] in ("int", int) else float(val)
+    return SensorNoise(**kw)
+
+
+def _fmt(v, digits=3):
+    return "-" if v is None else f"{v:.{digits}f}"
+
+
+def _ci(s, key):
+    ci = (s.get("ci95") or {}).get(key)
+    return "" if not ci else f" [{ci[0]:.2f},{ci[1]:.2f}]"
+
+
+def score_table(summary: dict, backends: str) -> str:
+    """The extraction table: pipeline, kinematics-only baseline and oracle_pose bound per group."""
+    rows = ["| group | method | episodes (missed) | F1@5mm [95% CI] | F1@1cm [95% CI] | Chamfer mm | "
+            "frame P / R | onset / release abs err |", "|---|---|---|---|---|---|---|---|"]
+    methods = [(f"pipeline ({backends})", summary["score"], summary.get("score_by_task", {}))]
+    for m, v in summary.get("baselines", {}).items():
+        methods.append((m, v["score"], v.get("score_by_task", {})))
+    groups = [g for g in summary["score_by_task"]] + [g for g in summary["score"]]
+    for g in groups:
+        for name, by_emb, by_task in methods:
+            s = by_task.get(g) or by_emb.get(g)
+            if not s:
+                continue
+            rows.append(f"| {g} | {name} | {s['episodes']} ({s.get('episodes_missed', 0)}) | "
+                        f"{_fmt(s.get('f1_at_5mm'))}{_ci(s, 'f1_at_5mm')} | {_fmt(s.get('f1_at_1cm'))}"
+                        f"{_ci(s, 'f1_at_1cm')} | {_fmt(s.get('chamfer_mm'), 1)} | {_fmt(s.get('frame_precision'), 2)} / "
+                        f"{_fmt(s.get('frame_recall'), 2)} | {_fmt(s.get('onset_frame_error_abs_mean'), 2)} / "
+                        f"{_fmt(s.get('release_frame_error_abs_mean'), 2)} |")
+    return "\n".join(rows)

@@ -31,8 +31,10 @@ from contactflow.core.atomic import Manifest
 from contactflow.core.errors import ContactFlowError, ValidationError, require
 from contactflow.data.lerobot import LeRobotDataset
 from contactflow.extract.robot import EpisodeSkipped, RobotBackends, extract_robot_episode
+from contactflow.extract.robot.baseline import kinematics_only_flow
 from contactflow.extract.robot.output import write_outputs
-from contactflow.extract.score import aggregate_scores, score_flow
+from contactflow.extract.score import aggregate_scores, score_flow, score_missed
+from contactflow.sim.noise import apply_sensor_noise
 
 logger = logging.getLogger(__name__)
 
@@ -50,8 +52,13 @@ class ExtractJob:
         backends: a built-in set (``"oracle_masks"``, ``"oracle_pose"``, ``"geometric"``; see
             ``robot.config.BACKEND_SETS``) or a picklable callable ``episode -> RobotBackends``.
         config: pipeline parameters (a ``RobotExtractionConfig``), None for the defaults.
-        score: score each episode against its ``ground_truth["contact_patch"]``.
+        score: score each episode against its ``ground_truth["contact_patch"]``; an episode
+            that gives no flow (skipped, rejected, failed) scores all its ground truth as misses.
         nouns: noun extractor choice (``"auto"``, ``"spacy"``, ``"builtin"``).
+        baselines: with ``score``, also score the kinematics-only baseline and the
+            ``oracle_pose`` upper bound on every episode (``rec["baseline_scores"]``).
+        noise: sensor noise applied to each episode after loading (``sim.noise.SensorNoise``);
+            the ground truth is unchanged. None: the recorded data as is.
     """
 
     dataset: str
@@ -60,12 +67,40 @@ class ExtractJob:
     config: object = None
     score: bool = False
     nouns: str = "auto"
+    baselines: bool = True
+    noise: object = None
+
+
+def _backends_for(job: ExtractJob, spec, episode):
+    return spec(episode) if callable(spec) else RobotBackends.preset(
+        spec, episode, getattr(job.config, "camera", None), job.nouns)
+
+
+def _score_run(job: ExtractJob, episode, spec) -> dict:
+    """Score one backend set on an episode; no flow = all misses."""
+    gt = episode.ground_truth["contact_patch"]
+    try:
+        res = extract_robot_episode(episode, job.config, _backends_for(job, spec, episode), dataset_root=job.dataset)
+    except EpisodeSkipped as exc:
+        return score_missed(gt, reason=f"skipped:{exc.code}")
+    if res.qc["status"] != "done":
+        return score_missed(gt, reason="rejected")
+    return score_flow(res.flow, gt)
+
+
+def _baseline_scores(job: ExtractJob, episode) -> dict:
+    gt = episode.ground_truth["contact_patch"]
+    out = {"kinematics_only": score_flow(kinematics_only_flow(episode, dataset_root=job.dataset), gt)}
+    if job.backends != "oracle_pose":
+        out["oracle_pose"] = _score_run(job, episode, "oracle_pose")
+    return out
 
 
 def extract_one(job: ExtractJob, index: int) -> dict:
     """Process one episode (runs in a worker); never raises for a bad episode."""
     t0 = time.perf_counter()
     rec: dict = {"index": int(index)}
+    episode = None
     try:
         ds = _dataset(job.dataset)
         rec["id"] = ds.episode_ids[index]
@@ -74,24 +109,35 @@ def extract_one(job: ExtractJob, index: int) -> dict:
         except ContactFlowError as exc:
             code = "missing_calibration" if "calibrat" in str(exc).lower() else "unreadable"
             return rec | {"status": "skipped", "reason": code, "detail": str(exc), "seconds": time.perf_counter() - t0}
+        if job.noise is not None:
+            episode = apply_sensor_noise(episode, job.noise, seed=index)
         rec["embodiment"] = episode.robot.embodiment if episode.robot is not None else None
+        rec["task"] = episode.metadata.get("task", "pick")
         rec["frames"] = episode.num_frames
+        scoring = job.score and "contact_patch" in episode.ground_truth
+        if scoring and job.baselines:
+            rec["baseline_scores"] = _baseline_scores(job, episode)
         if episode.metadata.get("calibrated") is False:
             return rec | {"status": "skipped", "reason": "missing_calibration",
                           "detail": "the dataset stores no camera calibration for this episode",
                           "seconds": time.perf_counter() - t0}
-        backends = job.backends(episode) if callable(job.backends) else RobotBackends.preset(
-            job.backends, episode, getattr(job.config, "camera", None), job.nouns)
+        backends = _backends_for(job, job.backends, episode)
+        rec["backends"] = backends.set_name
         try:
             res = extract_robot_episode(episode, job.config, backends, dataset_root=job.dataset)
         except EpisodeSkipped as exc:
             qc = {"episode_id": episode.episode_id, "status": "skipped", "reason": exc.code, "detail": exc.detail}
+            if scoring:
+                rec["score"] = qc["score"] = score_missed(episode.ground_truth["contact_patch"],
+                                                          reason=f"skipped:{exc.code}")
             rec["outputs"] = write_outputs(job.out, episode.episode_id, None, None, qc)
             return rec | {"status": "skipped", "reason": exc.code, "detail": exc.detail,
                           "seconds": time.perf_counter() - t0}
         status = res.qc["status"]
-        if job.score and "contact_patch" in episode.ground_truth:
-            res.qc["score"] = score_flow(res.flow, episode.ground_truth["contact_patch"])
+        if scoring:
+            gt = episode.ground_truth["contact_patch"]
+            res.qc["score"] = score_flow(res.flow, gt) if status == "done" else score_missed(gt, reason="rejected")
+            res.qc["score_of_rejected_flow"] = None if status == "done" else score_flow(res.flow, gt)
             rec["score"] = res.qc["score"]
         if status == "done":
             rec["outputs"] = write_outputs(job.out, episode.episode_id, res.flow, res.agent_masks, res.qc)
@@ -105,6 +151,8 @@ def extract_one(job: ExtractJob, index: int) -> dict:
     except Exception as exc:  # noqa: BLE001 - a bad episode must not stop the run; the record says why
         rec.update(status="failed", reason=type(exc).__name__, detail=str(exc)[:500],
                    traceback=traceback.format_exc(limit=5)[-2000:])
+        if job.score and episode is not None and "contact_patch" in episode.ground_truth:
+            rec["score"] = score_missed(episode.ground_truth["contact_patch"], reason="failed")
         rec.setdefault("id", f"index-{index}")
         logger.warning("episode %s failed: %s: %s", rec["id"], type(exc).__name__, exc)
     rec["seconds"] = time.perf_counter() - t0
@@ -144,12 +192,30 @@ class RunSummary:
                "noun_extractors": sorted({r["noun_extractor"] for r in recs if r.get("noun_extractor")})}
         scored = [r for r in recs if r.get("score")]
         if scored:
-            by = {}
-            for r in scored:
-                by.setdefault(r.get("embodiment") or "unknown", []).append(r["score"])
-            out["score"] = {emb: aggregate_scores(s) for emb, s in sorted(by.items())}
-            out["score"]["all"] = aggregate_scores([s for v in by.values() for s in v])
+            out["score_backends"] = sorted({r.get("backends") or "custom" for r in scored})
+            out["score"] = _grouped(scored, lambda r: r["score"])
+            out["score_by_task"] = _grouped(scored, lambda r: r["score"], by_task=True)
+            methods = sorted({m for r in scored for m in r.get("baseline_scores", {})})
+            out["baselines"] = {m: {"score": _grouped(scored, lambda r, m=m: r.get("baseline_scores", {}).get(m)),
+                                    "score_by_task": _grouped(scored, lambda r, m=m: r.get("baseline_scores", {}).get(m),
+                                                              by_task=True)}
+                                for m in methods}
         return out
+
+
+def _grouped(records: list[dict], get, by_task: bool = False) -> dict:
+    """Aggregate scores per embodiment (and task type), plus ``all``."""
+    by: dict[str, list[dict]] = {}
+    for r in records:
+        s = get(r)
+        if s is None:
+            continue
+        key = r.get("embodiment") or "unknown"
+        by.setdefault(f"{key}/{r.get('task', 'pick')}" if by_task else key, []).append(s)
+    out = {k: aggregate_scores(v) for k, v in sorted(by.items())}
+    if not by_task and by:
+        out["all"] = aggregate_scores([s for v in by.values() for s in v])
+    return out
 
 
 def run_extraction(job: ExtractJob, workers: int = 1, ray_address: str | None = None, resume: bool = False,

@@ -8,6 +8,12 @@ false positives or misses). Onset/release are the first/last frames with any poi
 errors are predicted minus ground truth, in frames. The displacement error compares each
 predicted point's displacement with the displacement of its nearest ground-truth point (among
 predicted points within the first threshold), in millimeters per frame step.
+
+Strict additions: the per-frame symmetric Chamfer distance (mean of the two directed mean
+nearest-neighbour distances, mm) over frames where both sides have points; contact-frame
+detection precision/recall (a frame "has contact" when it has any point); ``score_missed`` for
+an episode that produced no output (skipped, rejected, failed): all of its ground truth counts
+as misses; and 95% bootstrap confidence intervals over episodes (``aggregate_scores``).
 """
 
 from __future__ import annotations
@@ -56,6 +62,14 @@ def contact_counts(pred: ContactFlow, gt: ContactFlow, thresholds=DEFAULT_THRESH
                     near = dp <= th
                     disp_err.append(np.linalg.norm(pp[near, 3:6] - gg[jg[near], 3:6], axis=1))
     out["_disp_err_m"] = np.concatenate(disp_err) if disp_err else np.zeros(0)
+    chamfer = []
+    for t in range(p.num_frames):
+        pp, gg = p.frame_points(t)[:, :3], g.frame_points(t)[:, :3]
+        if len(pp) and len(gg):
+            chamfer.append(0.5 * (cKDTree(gg).query(pp)[0].mean() + cKDTree(pp).query(gg)[0].mean()))
+    pc, gc = p.counts > 0, g.counts > 0
+    out["frames"] = {"tp": int((pc & gc).sum()), "n_pred": int(pc.sum()), "n_gt": int(gc.sum()),
+                     "chamfer_sum_mm": float(np.sum(chamfer) * 1000), "chamfer_n": len(chamfer)}
     return out
 
 
@@ -84,6 +98,10 @@ def score_flow(pred: ContactFlow, gt: ContactFlow, thresholds=DEFAULT_THRESHOLDS
     """Scores of one clip (keys carry the threshold: ``f1_at_1cm``, ``precision_at_5mm`` ...)."""
     counts = contact_counts(pred, gt, thresholds)
     res = finish_scores(counts, thresholds)
+    fr = counts["frames"]
+    res["chamfer_mm"] = fr["chamfer_sum_mm"] / fr["chamfer_n"] if fr["chamfer_n"] else None
+    res["frame_precision"] = fr["tp"] / fr["n_pred"] if fr["n_pred"] else None
+    res["frame_recall"] = fr["tp"] / fr["n_gt"] if fr["n_gt"] else None
     (po, pr), (go, gr) = _onset_release(pred), _onset_release(gt)
     res["onset_frame_error"] = None if po is None or go is None else po - go
     res["release_frame_error"] = None if pr is None or gr is None else pr - gr
@@ -95,13 +113,67 @@ def score_flow(pred: ContactFlow, gt: ContactFlow, thresholds=DEFAULT_THRESHOLDS
     return res
 
 
-def aggregate_scores(per_episode: list[dict], thresholds=DEFAULT_THRESHOLDS) -> dict:
-    """Pool counts over episodes; average absolute onset/release errors."""
+def score_missed(gt: ContactFlow, thresholds=DEFAULT_THRESHOLDS, reason: str = "no_output") -> dict:
+    """The score of an episode that produced no flow (skipped, rejected or failed): every
+    ground-truth point and contact frame is a miss (an episode without ground-truth contact
+    scores nothing either way)."""
+    empty = ContactFlow.from_frames([np.zeros((0, 7), np.float32)] * gt.num_frames, gt.fps, gt.camera,
+                                    agents=gt.agents, coordinate_frame="world")
+    res = score_flow(empty, gt, thresholds)
+    res["missed"] = reason
+    return res
+
+
+def _pooled(per_episode: list[dict], thresholds) -> dict:
+    total = {threshold_key(th): {"tp_pred": 0, "n_pred": 0, "tp_gt": 0, "n_gt": 0} for th in thresholds}
+    frames = {"tp": 0, "n_pred": 0, "n_gt": 0, "chamfer_sum_mm": 0.0, "chamfer_n": 0}
+    for s in per_episode:
+        for k, c in s["counts"].items():
+            target = frames if k == "frames" else total[k]
+            for f in c:
+                target[f] += c[f]
+    out = {}
+    for th in thresholds:
+        k = threshold_key(th)
+        c = total[k]
+        prec = c["tp_pred"] / c["n_pred"] if c["n_pred"] else 0.0
+        rec = c["tp_gt"] / c["n_gt"] if c["n_gt"] else 0.0
+        out[f"f1_at_{k}"] = 2 * prec * rec / (prec + rec) if prec + rec > 0 else 0.0
+    out["chamfer_mm"] = frames["chamfer_sum_mm"] / frames["chamfer_n"] if frames["chamfer_n"] else np.nan
+    out["frame_precision"] = frames["tp"] / frames["n_pred"] if frames["n_pred"] else np.nan
+    out["frame_recall"] = frames["tp"] / frames["n_gt"] if frames["n_gt"] else np.nan
+    return out | {"_frames": frames}
+
+
+def bootstrap_ci(per_episode: list[dict], thresholds=DEFAULT_THRESHOLDS, samples: int = 1000,
+                 seed: int = 0) -> dict:
+    """95% percentile-bootstrap intervals of the pooled metrics, resampling episodes."""
+    rng = np.random.default_rng(seed)
+    n = len(per_episode)
+    draws: dict[str, list[float]] = {}
+    for _ in range(samples):
+        pick = rng.integers(0, n, n)
+        for k, v in _pooled([per_episode[i] for i in pick], thresholds).items():
+            if not k.startswith("_"):
+                draws.setdefault(k, []).append(v)
+    out = {}
+    for k, v in draws.items():
+        v = np.asarray(v, float)
+        v = v[np.isfinite(v)]
+        out[k] = [float(np.percentile(v, 2.5)), float(np.percentile(v, 97.5))] if len(v) else None
+    return out
+
+
+def aggregate_scores(per_episode: list[dict], thresholds=DEFAULT_THRESHOLDS, ci_samples: int = 1000) -> dict:
+    """Pool counts over episodes; average absolute onset/release errors; 95% bootstrap CIs."""
     if not per_episode:
         return {"episodes": 0}
+    pooled = _pooled(per_episode, thresholds)
     total = {threshold_key(th): {"tp_pred": 0, "n_pred": 0, "tp_gt": 0, "n_gt": 0} for th in thresholds}
     for s in per_episode:
         for k, c in s["counts"].items():
+            if k == "frames":
+                continue
             for f in c:
                 total[k][f] += c[f]
     n_disp = sum(s["displacement_error_n"] for s in per_episode)
@@ -113,7 +185,13 @@ def aggregate_scores(per_episode: list[dict], thresholds=DEFAULT_THRESHOLDS) -> 
         res[f"{key}_abs_mean"] = float(np.mean(vals)) if vals else None
         res[f"{key}_abs_max"] = int(np.max(vals)) if vals else None
         res[f"{key.replace('_error', '')}_within_1_frame"] = float(np.mean([v <= 1 for v in vals])) if vals else None
+    res["chamfer_mm"] = None if not np.isfinite(pooled["chamfer_mm"]) else float(pooled["chamfer_mm"])
+    res["frame_precision"] = None if not np.isfinite(pooled["frame_precision"]) else float(pooled["frame_precision"])
+    res["frame_recall"] = None if not np.isfinite(pooled["frame_recall"]) else float(pooled["frame_recall"])
     res["episodes"] = len(per_episode)
+    res["episodes_missed"] = sum(1 for s in per_episode if s.get("missed"))
+    if ci_samples and len(per_episode) > 1:
+        res["ci95"] = bootstrap_ci(per_episode, thresholds, ci_samples)
     return res
 
 
