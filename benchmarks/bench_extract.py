@@ -79,6 +79,14 @@ def run(quick: bool = False) -> list[dict]:
                               1.0 / ray, f"{T} frames; whole pipeline vs the ray-cast render of one frame"))
             out.append(result(f"{name} render stage", 1.0 / ours_render, "frames/s",
                               "trimesh ray casting (embree) render", 1.0 / ray, "numpy z-buffer, same meshes"))
+            if preset == "oracle_masks":
+                from contactflow.extract.robot.baseline import kinematics_only_flow
+
+                t0 = time.perf_counter()
+                kinematics_only_flow(ep)
+                dk = time.perf_counter() - t0
+                out.append(result(f"extract[{ep.robot.embodiment},kinematics_only] frames/s/core", T / dk, "frames/s",
+                                  "pipeline (oracle_masks)", T / dt, "the no-perception baseline"))
             for stage, sec in sorted(timings.items()):
                 if stage in ("5_render_robot",) or sec <= 0:
                     continue

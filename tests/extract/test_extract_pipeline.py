@@ -80,9 +80,14 @@ def test_misaligned_render_is_recovered_by_the_image_search(make_episode):
     moved = CameraStream(st.name, st.camera, shift(st.rgb.read_all()), shift(st.depth.read_all()),
                          shift(st.segmentation.read_all()), st.segmentation_labels)
     ep2 = dataclasses.replace(ep, cameras={"exterior": moved})
-    res = extract_robot_episode(ep2)
+    res = extract_robot_episode(ep2, RobotExtractionConfig(self_calibration_rounds=0))
     assert res.qc["robot_mask"]["max_shift_px"] == 2
     assert tuple(res.stages["shifts"][5]) == (2, -1)
+    # self-calibration turns the camera instead: the renders then need no shift
+    res = extract_robot_episode(ep2)
+    dy, dx = res.qc["self_calibration"]["shift_px"]
+    assert abs(dy - 2) < 0.3 and abs(dx + 1) < 0.3
+    assert res.qc["robot_mask"]["max_shift_px"] <= 1
 
 
 # ------------------------------------------------------------------ bad episodes

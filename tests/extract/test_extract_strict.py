@@ -110,3 +110,19 @@ def test_apply_sensor_noise_leaves_the_ground_truth_and_shifts_calibration(handm
     dt = np.linalg.norm(noisy.camera_stream().camera.T_world_cam[:3, 3] - ep.camera_stream().camera.T_world_cam[:3, 3])
     assert dt == pytest.approx(0.005, abs=1e-6)
     assert noisy.metadata["sensor_noise"]["time_offset_frames"] == 1
+
+
+@pytest.mark.parametrize("noise", [SensorNoise(time_offset_frames=1), SensorNoise(extrinsic_mm=5.0, extrinsic_deg=0.5)])
+def test_self_calibration_recovers_timing_and_camera_rotation(handmade_episode, noise):
+    """The joint signals one frame late / a 5 mm + 0.5 degree calibration error: the detected
+    robot masks correct them (seed 0 draws a non-zero offset and an error of about 3 px)."""
+    from contactflow.extract.robot import RobotExtractionConfig
+
+    ep = apply_sensor_noise(handmade_episode, noise, seed=0 if noise.time_offset_frames else 2)
+    gt = ep.ground_truth["contact_patch"]
+    raw = score_flow(extract_robot_episode(ep, RobotExtractionConfig(self_calibration_rounds=0)).flow, gt)
+    res = extract_robot_episode(ep)
+    fixed = score_flow(res.flow, gt)
+    assert fixed["f1_at_5mm"] >= raw["f1_at_5mm"] + 0.1 and fixed["f1_at_5mm"] > 0.8
+    if noise.time_offset_frames:
+        assert res.qc["self_calibration"]["time_offset_frames"] == -1

@@ -30,6 +30,7 @@ def register(subparsers) -> None:
     p.add_argument("--noise", default="none",
                    help="sensor noise applied after loading (ground truth unchanged): 'none', 'default' "
                         "(sim.noise.DEFAULT_NOISE), or key=value,... of sim.noise.SensorNoise fields")
+    p.add_argument("--limit", type=int, default=None, help="only the first N episodes of the dataset")
     p.add_argument("--no-baselines", action="store_true",
                    help="with --score: do not also score the kinematics-only baseline and the oracle_pose bound")
     p.add_argument("--nouns", default="auto", choices=("auto", "spacy", "builtin"), help="noun extractor")
@@ -41,7 +42,8 @@ def register(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     job = ExtractJob(args.dataset, args.out, args.backends, RobotExtractionConfig(camera=args.camera),
-                     args.score, args.nouns, baselines=not args.no_baselines, noise=parse_noise(args.noise))
+                     args.score, args.nouns, baselines=not args.no_baselines, noise=parse_noise(args.noise),
+                     limit=args.limit)
     summary = run_extraction(job, workers=args.workers, ray_address=args.ray_address, resume=args.resume,
                              progress=not args.no_progress).to_dict()
     if args.json:

@@ -59,6 +59,7 @@ class ExtractJob:
             ``oracle_pose`` upper bound on every episode (``rec["baseline_scores"]``).
         noise: sensor noise applied to each episode after loading (``sim.noise.SensorNoise``);
             the ground truth is unchanged. None: the recorded data as is.
+        limit: only the first ``limit`` episodes of the dataset (None: all).
     """
 
     dataset: str
@@ -69,6 +70,7 @@ class ExtractJob:
     nouns: str = "auto"
     baselines: bool = True
     noise: object = None
+    limit: int | None = None
 
 
 def _backends_for(job: ExtractJob, spec, episode):
@@ -244,7 +246,7 @@ def run_extraction(job: ExtractJob, workers: int = 1, ray_address: str | None = 
                               f"{out} already holds a manifest of a previous run")
     out.mkdir(parents=True, exist_ok=True)
     ds = _dataset(job.dataset)
-    ids = ds.episode_ids
+    ids = ds.episode_ids[:job.limit] if job.limit else ds.episode_ids
     records = manifest.records()
     finished = {r["id"] for r in records if r.get("status") in FINAL_STATUSES}
     todo = [i for i, e in enumerate(ids) if e not in finished]

@@ -78,6 +78,10 @@ class RobotExtractionConfig:
         open_contact: also look for contact while the gripper is open (pushes, slides): the
             fingers' surface against the object's points observed in that frame, in a box fitted
             to them (the object may have moved since the reference frame).
+        self_calibration_rounds: rounds of correcting the camera rotation and the joint-signal
+            time offset from the detected robot masks (0: trust the calibration and the clocks).
+        sync_search_frames: time offsets tried, +- frames.
+        sync_min_gain: a non-zero time offset must raise the mean robot-mask IoU by this much.
     """
 
     camera: str | None = None
@@ -104,6 +108,9 @@ class RobotExtractionConfig:
     min_contact_points: int = 3
     min_front_points: int = 5
     open_contact: bool = True
+    self_calibration_rounds: int = 2
+    sync_search_frames: int = 1
+    sync_min_gain: float = 0.01
 
     def __post_init__(self):
         for name in ("contact_distance", "approach_margin", "closeness_sigma", "match_radius"):

@@ -7,6 +7,9 @@ order. The stage API (also used by inference-time contact flow):
   gripper signals, the reference observation (skips bad episodes).
 - ``render_robot(inputs, cfg, robot_segmenter) -> RobotMasks``: stage 5, the robot rendered
   into every frame and aligned to a detected robot mask.
+- ``self_calibrate(inputs, masks, cfg) -> RobotSync``: the camera rotation and the joint-signal
+  time offset that best explain the detected robot masks (``RobotSync.apply`` corrects the
+  episode; the pipeline then reruns setup and stage 5 on it).
 - ``find_object(inputs, masks, backends, cfg) -> ObjectScene``: stages 1-4, nouns, candidate
   boxes, the interacting object, its reference model.
 - ``track_contact(inputs, masks, scene, backends, cfg) -> ContactTrack``: stages 6-8, finger
@@ -130,12 +133,14 @@ class EpisodeInputs:
 
 @dataclass
 class RobotMasks:
-    """Stage 5: rendered (and aligned) robot masks, the detected ones, the shifts and IoUs."""
+    """Stage 5: rendered (and aligned) robot masks, the detected ones, the shifts and IoUs
+    (``raw``: the renders before alignment)."""
 
     rendered: np.ndarray
     detected: np.ndarray | None
     shifts: np.ndarray
     ious: np.ndarray
+    raw: np.ndarray | None = None
 
     def robot_at(self, t: int) -> np.ndarray:
         """(H, W) robot pixels of frame t (the aligned render united with the detection)."""
@@ -234,6 +239,7 @@ def render_robot(inp: EpisodeInputs, cfg: RobotExtractionConfig, robot_segmenter
             rendered[t] = meshes.render(inp.kin, t, inp.camera, cfg.cull_backfaces).mask
     if robot_segmenter is None:
         return RobotMasks(rendered, None, shifts, ious)
+    raw = rendered.copy()
     with timer("5_align_robot"):
         detected = np.zeros((T, H, W), bool)
         for t in range(T):
@@ -247,7 +253,80 @@ def render_robot(inp: EpisodeInputs, cfg: RobotExtractionConfig, robot_segmenter
             ious[t] = iou
             if (dy, dx) != (0, 0):
                 rendered[t] = shift_image(rendered[t], dy, dx, False)
-    return RobotMasks(rendered, detected, shifts, ious)
+    return RobotMasks(rendered, detected, shifts, ious, raw)
+
+
+# ---------------------------------------------------------------------------------------- self-calibration
+@dataclass
+class RobotSync:
+    """What the detected robot masks say about the calibration and the timing.
+
+    Attributes:
+        time_offset: the robot signals of frame t show the robot of image ``t + time_offset``.
+        shift_px: (dy, dx) mean image shift of the rendered robot onto the detected masks.
+        iou_by_offset: mean IoU of the renders against the masks per tried time offset.
+    """
+
+    time_offset: int = 0
+    shift_px: tuple[float, float] = (0.0, 0.0)
+    iou_by_offset: dict = field(default_factory=dict)
+
+    @property
+    def needed(self) -> bool:
+        return self.time_offset != 0 or max(abs(self.shift_px[0]), abs(self.shift_px[1])) >= 0.5
+
+    def apply(self, episode: Episode, camera_name: str) -> Episode:
+        """The episode with the robot signals re-timed and the camera turned to match the masks
+        (a small rotation moving projections by ``shift_px``)."""
+        import dataclasses
+
+        robot = episode.robot
+        k = self.time_offset
+        if k:
+            idx = np.clip(np.arange(episode.num_frames) - k, 0, episode.num_frames - 1)
+
+            def sh(a):
+                return None if a is None else np.asarray(a)[idx]
+
+            robot = dataclasses.replace(robot, joint_positions=sh(robot.joint_positions),
+                                        gripper_state=sh(robot.gripper_state), gripper_width=sh(robot.gripper_width),
+                                        ee_pose=sh(robot.ee_pose))
+        st = episode.cameras[camera_name]
+        cam = st.camera
+        dy, dx = self.shift_px
+        a, b = dx / cam.fx, -dy / cam.fy
+        Ry = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+        Rx = np.array([[1, 0, 0], [0, np.cos(b), -np.sin(b)], [0, np.sin(b), np.cos(b)]])
+        T_cam_world = cam.T_cam_world.copy()
+        T_cam_world[:3] = (Rx @ Ry) @ T_cam_world[:3]
+        cameras = dict(episode.cameras)
+        cameras[camera_name] = dataclasses.replace(st, camera=dataclasses.replace(cam, T_world_cam=invert(T_cam_world)))
+        return dataclasses.replace(episode, robot=robot, cameras=cameras)
+
+
+def self_calibrate(inp: EpisodeInputs, masks: RobotMasks, cfg: RobotExtractionConfig) -> RobotSync:
+    """The time offset (within ``cfg.sync_search_frames``) and the mean image shift that best
+    align the rendered robot with the detected robot masks (no detection: nothing to say)."""
+    if masks.detected is None or masks.raw is None:
+        return RobotSync()
+    T = inp.num_frames
+    big = (masks.raw.reshape(T, -1).sum(1) >= cfg.qc_min_pixels) & (masks.detected.reshape(T, -1).sum(1) >= cfg.qc_min_pixels)
+    n = int(cfg.sync_search_frames)
+    ious = {}
+    if n > 0 and T > 2 * n + 2:
+        for k in range(-n, n + 1):
+            vals = [mask_iou_fast(masks.raw[t], masks.detected[t + k])
+                    for t in range(n, T - n) if big[t] and big[t + k]]
+            ious[k] = float(np.mean(vals)) if vals else 0.0
+    best = max(ious, key=lambda k: (ious[k] - (0.0 if k == 0 else cfg.sync_min_gain), -abs(k))) if ious else 0
+    sel = big if big.any() else np.ones(T, bool)
+    shift = masks.shifts[sel].mean(0) if best == 0 else np.zeros(2)
+    return RobotSync(int(best), (float(shift[0]), float(shift[1])), {str(k): round(v, 4) for k, v in ious.items()})
+
+
+def mask_iou_fast(a: np.ndarray, b: np.ndarray) -> float:
+    union = np.count_nonzero(a | b)
+    return 1.0 if union == 0 else float(np.count_nonzero(a & b) / union)
 
 
 # ---------------------------------------------------------------------------------------- stages 1-4
@@ -585,12 +664,25 @@ def extract_robot_episode(episode: Episode, config: RobotExtractionConfig | None
     if backends is None:
         backends = RobotBackends.preset("oracle_masks", episode, inp.stream.name)
     masks = render_robot(inp, cfg, backends.robot_segmenter, timer)
+    sync = RobotSync()
+    for _ in range(cfg.self_calibration_rounds):
+        with timer("5_self_calibrate"):
+            step = self_calibrate(inp, masks, cfg)
+        if not step.needed:
+            break
+        episode = step.apply(episode, inp.stream.name)
+        sync = RobotSync(sync.time_offset + step.time_offset,
+                         (sync.shift_px[0] + step.shift_px[0], sync.shift_px[1] + step.shift_px[1]), step.iou_by_offset)
+        inp = prepare_inputs(episode, cfg, dataset_root, timer)
+        masks = render_robot(inp, cfg, backends.robot_segmenter, timer)
     scene = find_object(inp, masks, backends, cfg, timer)
     track = track_contact(inp, masks, scene, backends, cfg, timer)
     flow = contact_flow(inp, track, backends, cfg, timer)
     with timer("11_quality"):
         quality = quality_filter(inp, masks, scene, flow, backends, cfg)
     qc = build_qc(inp, masks, scene, track, quality, backends, timer.seconds)
+    qc["self_calibration"] = {"time_offset_frames": sync.time_offset, "shift_px": list(sync.shift_px),
+                              "iou_by_offset": sync.iou_by_offset}
     stages = {"nouns": scene.nouns, "boxes": scene.boxes, "interaction": scene.interaction, "object": scene.model_ref,
               "roles": track.roles, "shifts": masks.shifts, "ious": masks.ious, "rendered_masks": masks.rendered,
               "detected_masks": masks.detected, "frame_points": track.frames}
