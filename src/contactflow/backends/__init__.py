@@ -27,6 +27,7 @@ from contactflow.backends.protocols import (
 
 __all__ = [
     "Box3D", "BuiltinNounMatcher", "CroppedCloudSegmenter2D", "Detector3D", "FilterDecision", "FrameObservation",
-    "GeometricInteractionFilter", "InteractionFilter", "InteractionSample", "NounExtractor", "ObjectPoseOracle", "OracleDetector3D",
-    "OracleMaskDetector3D", "OraclePoseDetector3D", "OracleSegmenter2D", "Segmenter2D", "SpacyNounExtractor", "SupportPlaneDetector3D", "noun_extractor",
+    "GeometricInteractionFilter", "InteractionFilter", "InteractionSample", "NounExtractor", "ObjectPoseOracle",
+    "OracleDetector3D", "OracleMaskDetector3D", "OraclePoseDetector3D", "OracleSegmenter2D", "Segmenter2D",
+    "SpacyNounExtractor", "SupportPlaneDetector3D", "noun_extractor",
 ]

@@ -61,12 +61,34 @@ def _mask_box(episode: Episode, stream: CameraStream, obj_name: str, frame: Fram
     if stream.segmentation is None or frame.pointmap is None:
         return None
     mask = OracleSegmenter2D(episode, stream.name).object_mask(obj_name, frame.index)
-    pts = frame.pointmap[mask]
+    return box_of_mask_points(obj_name, mask, frame.pointmap, frame.camera, source)
+
+
+def robust_mask_points(mask: np.ndarray, pointmap: np.ndarray, radius: float = 0.01) -> np.ndarray:
+    """(N, 3) camera-frame pointmap points of a mask, keeping its largest 3D cluster (points
+    linked closer than ``radius``): edge pixels that bleed onto a background far behind the
+    object are dropped (those next to it in depth are not: a known weakness under mask noise)."""
+    from contactflow.backends.geometric import euclidean_clusters
+
+    pts = pointmap[np.asarray(mask, bool)]
     pts = pts[np.isfinite(pts).all(1)]
+    if len(pts) < 8:
+        return pts
+    sample = pts if len(pts) <= 6000 else pts[np.linspace(0, len(pts) - 1, 6000).astype(np.int64)]
+    labels = euclidean_clusters(sample, radius)
+    return sample[labels == np.bincount(labels).argmax()]
+
+
+def box_of_mask_points(label: str, mask: np.ndarray, pointmap: np.ndarray, camera, source: str) -> Box3D | None:
+    """An upright box (world frame) around a mask's robust points (``robust_mask_points``);
+    None below 4 points."""
+    from contactflow.geometry.meshes import fit_box
+
+    pts = robust_mask_points(mask, pointmap)
     if len(pts) < 4:
         return None
-    T, ext = fit_box(frame.camera.cam_to_world(pts))
-    return Box3D(obj_name, T, ext, 1.0, source)
+    T, ext = fit_box(camera.cam_to_world(pts))
+    return Box3D(label, T, ext, 1.0, source)
 
 
 class OracleMaskDetector3D:
@@ -130,8 +152,8 @@ class OraclePoseDetector3D:
         key = (obj_name, "extents_ok")
         if key not in self._cache:
             obj = self.episode.objects[obj_name]
-            self._cache[key] = box_covers_mask(
-                self.episode, self.stream, obj_name, lambda t: Box3D(obj_name, obj.poses[t], np.asarray(obj.extents, float)))
+            self._cache[key] = box_covers_mask(self.episode, self.stream, obj_name,
+                                               lambda t: Box3D(obj_name, obj.poses[t], np.asarray(obj.extents, float)))
         return self._cache[key]
 
     def knows(self, obj_name: str) -> bool:

@@ -105,7 +105,8 @@ def score_table(summary: dict, backends: str) -> str:
                 continue
             rows.append(f"| {g} | {name} | {s['episodes']} ({s.get('episodes_missed', 0)}) | "
                         f"{_fmt(s.get('f1_at_5mm'))}{_ci(s, 'f1_at_5mm')} | {_fmt(s.get('f1_at_1cm'))}"
-                        f"{_ci(s, 'f1_at_1cm')} | {_fmt(s.get('chamfer_mm'), 1)} | {_fmt(s.get('frame_precision'), 2)} / "
+                        f"{_ci(s, 'f1_at_1cm')} | {_fmt(s.get('chamfer_mm'), 1)} | "
+                        f"{_fmt(s.get('frame_precision'), 2)} / "
                         f"{_fmt(s.get('frame_recall'), 2)} | {_fmt(s.get('onset_frame_error_abs_mean'), 2)} / "
                         f"{_fmt(s.get('release_frame_error_abs_mean'), 2)} |")
     return "\n".join(rows)

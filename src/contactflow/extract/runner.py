@@ -198,10 +198,12 @@ class RunSummary:
             out["score"] = _grouped(scored, lambda r: r["score"])
             out["score_by_task"] = _grouped(scored, lambda r: r["score"], by_task=True)
             methods = sorted({m for r in scored for m in r.get("baseline_scores", {})})
-            out["baselines"] = {m: {"score": _grouped(scored, lambda r, m=m: r.get("baseline_scores", {}).get(m)),
-                                    "score_by_task": _grouped(scored, lambda r, m=m: r.get("baseline_scores", {}).get(m),
-                                                              by_task=True)}
-                                for m in methods}
+            out["baselines"] = {}
+            for m in methods:
+                def get(r, m=m):
+                    return r.get("baseline_scores", {}).get(m)
+
+                out["baselines"][m] = {"score": _grouped(scored, get), "score_by_task": _grouped(scored, get, True)}
         return out
 
 

@@ -23,7 +23,7 @@ import numpy as np
 from scipy.ndimage import binary_dilation, binary_erosion
 
 from contactflow.core.camera import Camera
-from contactflow.data.episode import CameraStream, Episode
+from contactflow.data.episode import Episode
 
 
 @dataclass(frozen=True)

@@ -78,6 +78,11 @@ class RobotExtractionConfig:
         open_contact: also look for contact while the gripper is open (pushes, slides): the
             fingers' surface against the object's points observed in that frame, in a box fitted
             to them (the object may have moved since the reference frame).
+        front_box_rule: the front finger also gets the box rule's points (its surface samples
+            near the object box, moved onto the box surface) where the face under it is partly
+            unobserved, not only when fewer than ``min_front_points`` are observed.
+        mask_erode_px: per-frame object masks are eroded by this much before their points are
+            used (edge pixels mix the object with the background behind it).
         self_calibration_rounds: rounds of correcting the camera rotation and the joint-signal
             time offset from the detected robot masks (0: trust the calibration and the clocks).
         sync_search_frames: time offsets tried, +- frames.
@@ -108,6 +113,8 @@ class RobotExtractionConfig:
     min_contact_points: int = 3
     min_front_points: int = 5
     open_contact: bool = True
+    front_box_rule: bool = True
+    mask_erode_px: int = 1
     self_calibration_rounds: int = 2
     sync_search_frames: int = 1
     sync_min_gain: float = 0.01

@@ -27,8 +27,9 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.ndimage import binary_dilation
+from scipy.ndimage import binary_dilation, binary_erosion
 
+from contactflow.backends.oracle import box_of_mask_points
 from contactflow.backends.protocols import Box3D, FilterDecision, FrameObservation, InteractionSample, Segmenter2D
 from contactflow.core.camera import Camera
 from contactflow.core.confidence import modulate_confidence
@@ -310,7 +311,8 @@ def self_calibrate(inp: EpisodeInputs, masks: RobotMasks, cfg: RobotExtractionCo
     if masks.detected is None or masks.raw is None:
         return RobotSync()
     T = inp.num_frames
-    big = (masks.raw.reshape(T, -1).sum(1) >= cfg.qc_min_pixels) & (masks.detected.reshape(T, -1).sum(1) >= cfg.qc_min_pixels)
+    big = ((masks.raw.reshape(T, -1).sum(1) >= cfg.qc_min_pixels)
+           & (masks.detected.reshape(T, -1).sum(1) >= cfg.qc_min_pixels))
     n = int(cfg.sync_search_frames)
     ious = {}
     if n > 0 and T > 2 * n + 2:
@@ -412,15 +414,6 @@ def _start_carry(inp: EpisodeInputs, gs: _GraspState, track: ContactTrack, t: in
     gs.prev_free = None
 
 
-def _box_of_points(label: str, points_world: np.ndarray, source: str) -> Box3D | None:
-    from contactflow.geometry.meshes import fit_box
-
-    if len(points_world) < 8:
-        return None
-    T, ext = fit_box(points_world)
-    return Box3D(label, T, ext, 1.0, source)
-
-
 def _object_now(inp: EpisodeInputs, masks: RobotMasks, scene: ObjectScene, backends: RobotBackends,
                 gs: _GraspState, t: int, cfg: RobotExtractionConfig) -> tuple[ObjectModel, np.ndarray | None] | None:
     """Stage 7 input: the object as seen in frame t (None: the TCP is not at the object)."""
@@ -449,11 +442,13 @@ def _object_now(inp: EpisodeInputs, masks: RobotMasks, scene: ObjectScene, backe
     if not closed and pose is None:
         # open gripper: the object may have been pushed away from the reference box; take the
         # box of what is observed under the mask now
-        pm = obs_t.pointmap[mask_t & ~robot_t]
-        pm = pm[np.isfinite(pm).all(1)]
-        fitted = _box_of_points(label, inp.camera.cam_to_world(pm), "observed") if len(pm) else None
+        fitted = box_of_mask_points(label, mask_t & ~robot_t, obs_t.pointmap, inp.camera, "observed")
         box_t = fitted or box_t
-    obj_t = current_object_model(obs_t, mask_t & ~robot_t, obj, robot_t, box_t)
+    visible = mask_t & ~robot_t
+    if cfg.mask_erode_px > 0:  # a mask's edge pixels mix the object with what is behind it
+        inner = binary_erosion(visible, iterations=cfg.mask_erode_px)
+        visible = inner if inner.sum() >= 20 else visible
+    obj_t = current_object_model(obs_t, visible, obj, robot_t, box_t)
     surface = pose.surface_at(label, t) if pose is not None else None
     return obj_t, surface
 
@@ -485,7 +480,7 @@ def frame_contact(inp: EpisodeInputs, masks: RobotMasks, fingers: list[FingerGeo
         elif front or observed_only:
             c = front_finger_contact(samples, obj_t, cfg.contact_distance)
             c.keys[:] = c.keys + phase_id * H * W
-            if len(c) < cfg.min_front_points and not observed_only:
+            if (cfg.front_box_rule or len(c) < cfg.min_front_points) and not observed_only:
                 # the face under this finger is barely observed (e.g. the object was picked up
                 # while the fingers were still closing): use the box rule too
                 b = back_finger_contact(depth_i, samples, obj_t, camera, cfg.contact_distance, surface)
