@@ -1,0 +1,111 @@
+"""The extraction accuracy table (README / docs/extract.md) from `contactflow extract --score --json`
+summaries: the pipeline, the kinematics-only baseline and the oracle_pose upper bound per
+embodiment and task type, with 95% bootstrap CIs, and the issue-15 goals checked.
+
+Usage: python -m benchmarks.extract_table OUT_DIR
+OUT_DIR holds the runs ``<embodiment>_<task>_<run>/`` (their manifests) and their ``.json``
+summaries (a run counts once its summary exists), ``<run>`` one of ``noisy_masks``
+(oracle_masks + baselines, default noise), ``clean_masks`` (oracle_masks, no noise),
+``noisy_geometric`` (geometric, default noise).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from contactflow.extract.score import aggregate_scores
+
+TASKS = ("pick", "push", "near_miss")
+EMBODIMENTS = ("panda", "kuka_wsg50")
+
+
+def _records(out: Path, emb: str, task: str, run: str) -> list[dict] | None:
+    p = out / f"{emb}_{task}_{run}" / "manifest.jsonl"
+    if not (out / f"{emb}_{task}_{run}.json").exists() or not p.exists():
+        return None  # not run, or not finished
+    final = {}
+    for line in p.read_text().splitlines():
+        r = json.loads(line)
+        final[r["id"]] = r
+    return list(final.values())
+
+
+def _scores(recs: list[dict] | None, method: str | None) -> list[dict] | None:
+    if recs is None:
+        return None
+    got = [r.get("score") if method is None else r.get("baseline_scores", {}).get(method) for r in recs]
+    return [s for s in got if s is not None]
+
+
+def _agg(scores: list[dict] | None) -> dict | None:
+    if not scores:
+        return None
+    s = aggregate_scores(scores)
+    fp = sum(x["counts"]["frames"]["n_pred"] - x["counts"]["frames"]["tp"] for x in scores)
+    s["false_contact_frames_per_episode"] = fp / len(scores)
+    return s
+
+
+def _cell(s: dict | None, key: str, digits: int = 3) -> str:
+    if not s or s.get(key) is None:
+        return "-"
+    ci = (s.get("ci95") or {}).get(key)
+    return f"{s[key]:.{digits}f}" + (f" [{ci[0]:.2f}, {ci[1]:.2f}]" if ci else "")
+
+
+def _row(group: str, method: str, s: dict | None) -> str:
+    if not s:
+        return f"| {group} | {method} | not run | | | | | | |"
+    f = lambda k, d=2: "-" if s.get(k) is None else f"{s[k]:.{d}f}"  # noqa: E731
+    return (f"| {group} | {method} | {s['episodes']} ({s.get('episodes_missed', 0)}) | {_cell(s, 'f1_at_5mm')} | "
+            f"{_cell(s, 'f1_at_1cm')} | {f('chamfer_mm', 1)} | {f('frame_precision')} / {f('frame_recall')} | "
+            f"{f('false_contact_frames_per_episode', 1)} | "
+            f"{f('onset_frame_error_abs_mean')} / {f('release_frame_error_abs_mean')} |")
+
+
+METHODS = (("pipeline, oracle_masks, default noise", "noisy_masks", None),
+           ("kinematics-only baseline, default noise", "noisy_masks", "kinematics_only"),
+           ("upper bound: oracle_pose, default noise", "noisy_masks", "oracle_pose"),
+           ("pipeline, oracle_masks, no noise", "clean_masks", None),
+           ("pipeline, geometric, default noise", "noisy_geometric", None))
+
+
+def table(out: Path) -> str:
+    rows = ["| embodiment / task | method | episodes (no output) | F1@5mm [95% CI] | F1@1cm [95% CI] | "
+            "Chamfer mm | frame P / R | false contact frames / episode | onset / release abs err (frames) |",
+            "|---|---|---|---|---|---|---|---|---|"]
+    goals = []
+    for emb in EMBODIMENTS:
+        for task in TASKS + ("all",):
+            g = f"{emb} / {task}"
+            agg = {}
+            for name, run, method in METHODS:
+                if task == "all":
+                    parts = [_scores(_records(out, emb, t, run), method) for t in TASKS]
+                    sc = None if any(p is None for p in parts) else [x for p in parts for x in p]
+                else:
+                    sc = _scores(_records(out, emb, task, run), method)
+                agg[name] = _agg(sc)
+                rows.append(_row(g, name, agg[name]))
+            p, k, c, geo = (agg[m[0]] for m in (METHODS[0], METHODS[1], METHODS[3], METHODS[4]))
+            if task == "near_miss":
+                continue  # no ground-truth contact: F1 is 0 for every method; see false contact frames
+            if p and k:
+                d = p["f1_at_5mm"] - k["f1_at_5mm"]
+                goals.append(f"- {g}: oracle_masks - kinematics-only = {d:+.3f} F1@5mm (goal >= +0.05: "
+                             f"{'met' if d >= 0.05 else 'MISSED'})")
+            if p and c:
+                d = c["f1_at_5mm"] - p["f1_at_5mm"]
+                goals.append(f"- {g}: default noise costs {d:+.3f} F1@5mm (goal <= 0.1: "
+                             f"{'met' if d <= 0.1 else 'MISSED'})")
+            if geo and k:
+                d = geo["f1_at_5mm"] - k["f1_at_5mm"]
+                goals.append(f"- {g}: geometric - kinematics-only = {d:+.3f} F1@5mm (goal >= 0: "
+                             f"{'met' if d >= 0 else 'MISSED'})")
+    return "\n".join(rows) + "\n\nGoals (issue 15):\n" + "\n".join(goals)
+
+
+if __name__ == "__main__":
+    print(table(Path(sys.argv[1])))
