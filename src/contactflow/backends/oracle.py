@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from contactflow.backends.geometric import euclidean_clusters
 from contactflow.backends.protocols import Box3D, FrameObservation
 from contactflow.core.errors import ValidationError
 from contactflow.core.transforms import compose, make_pose
@@ -68,8 +69,6 @@ def robust_mask_points(mask: np.ndarray, pointmap: np.ndarray, radius: float = 0
     """(N, 3) camera-frame pointmap points of a mask, keeping its largest 3D cluster (points
     linked closer than ``radius``): edge pixels that bleed onto a background far behind the
     object are dropped (those next to it in depth are not: a known weakness under mask noise)."""
-    from contactflow.backends.geometric import euclidean_clusters
-
     pts = pointmap[np.asarray(mask, bool)]
     pts = pts[np.isfinite(pts).all(1)]
     if len(pts) < 8:
@@ -82,8 +81,6 @@ def robust_mask_points(mask: np.ndarray, pointmap: np.ndarray, radius: float = 0
 def box_of_mask_points(label: str, mask: np.ndarray, pointmap: np.ndarray, camera, source: str) -> Box3D | None:
     """An upright box (world frame) around a mask's robust points (``robust_mask_points``);
     None below 4 points."""
-    from contactflow.geometry.meshes import fit_box
-
     pts = robust_mask_points(mask, pointmap)
     if len(pts) < 4:
         return None

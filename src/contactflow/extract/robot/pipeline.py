@@ -22,6 +22,7 @@ order. The stage API (also used by inference-time contact flow):
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -279,8 +280,6 @@ class RobotSync:
     def apply(self, episode: Episode, camera_name: str) -> Episode:
         """The episode with the robot signals re-timed and the camera turned to match the masks
         (a small rotation moving projections by ``shift_px``)."""
-        import dataclasses
-
         robot = episode.robot
         k = self.time_offset
         if k:
