@@ -50,7 +50,7 @@ from contactflow.extract.robot.kinematics import EpisodeKinematics, episode_kine
 from contactflow.extract.robot.render import RobotMeshes, align_to_mask, shift_image
 from contactflow.extract.robot.scene import (
     Interaction,
-    ObjectModel,
+    ObservedObject,
     check_reference_depth,
     current_object_model,
     moved_object_model,
@@ -161,7 +161,7 @@ class ObjectScene:
     boxes: list[Box3D]
     interaction: Interaction
     noun: str
-    model_ref: ObjectModel
+    model_ref: ObservedObject
 
 
 @dataclass
@@ -363,7 +363,7 @@ def find_object(inp: EpisodeInputs, masks: RobotMasks, backends: RobotBackends, 
 class _GraspState:
     """The per-frame state machine of stages 6-8 (first contact, lock, carry, release)."""
 
-    obj: ObjectModel
+    obj: ObservedObject
     carry: dict | None = None  # points (FramePoints at the lock), T_lock, lock, model, width, max_state
     first_contact: tuple[int, np.ndarray] | None = None
     armed: bool = True
@@ -414,7 +414,7 @@ def _start_carry(inp: EpisodeInputs, gs: _GraspState, track: ContactTrack, t: in
 
 
 def _object_now(inp: EpisodeInputs, masks: RobotMasks, scene: ObjectScene, backends: RobotBackends,
-                gs: _GraspState, t: int, cfg: RobotExtractionConfig) -> tuple[ObjectModel, np.ndarray | None] | None:
+                gs: _GraspState, t: int, cfg: RobotExtractionConfig) -> tuple[ObservedObject, np.ndarray | None] | None:
     """Stage 7 input: the object as seen in frame t (None: the TCP is not at the object)."""
     kin, label = inp.kin, scene.interaction.box.label
     obj = gs.obj
@@ -452,8 +452,8 @@ def _object_now(inp: EpisodeInputs, masks: RobotMasks, scene: ObjectScene, backe
     return obj_t, surface
 
 
-def frame_contact(inp: EpisodeInputs, masks: RobotMasks, fingers: list[FingerGeometry], obj_t: ObjectModel,
-                  fallback: ObjectModel, surface: np.ndarray | None, t: int, phase_id: int,
+def frame_contact(inp: EpisodeInputs, masks: RobotMasks, fingers: list[FingerGeometry], obj_t: ObservedObject,
+                  fallback: ObservedObject, surface: np.ndarray | None, t: int, phase_id: int,
                   cfg: RobotExtractionConfig, observed_only: bool = False) -> tuple[FramePoints, list[str]]:
     """Stages 6-7 for one frame: each finger's role (front/back) and contact points.
 
