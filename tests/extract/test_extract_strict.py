@@ -126,3 +126,19 @@ def test_self_calibration_recovers_timing_and_camera_rotation(handmade_episode, 
     assert fixed["f1_at_5mm"] >= raw["f1_at_5mm"] + 0.1 and fixed["f1_at_5mm"] > 0.8
     if noise.time_offset_frames:
         assert res.qc["self_calibration"]["time_offset_frames"] == -1
+
+
+def test_interaction_filter_judges_closed_gripper_frames_only():
+    from contactflow.backends import GeometricInteractionFilter, InteractionSample
+
+    T = 20
+    state = np.zeros(T)
+    contact = np.zeros(T, bool)
+    contact[5:12] = True  # a push: contact with the open hand
+    f = GeometricInteractionFilter()
+    push = InteractionSample("p", "push it", contact, state, np.zeros(T), 0.1)
+    assert f.judge(push).accepted
+    state[5:12] = 1.0  # the same contact frames, but closed at the object and predicted: still kept
+    assert f.judge(dataclasses.replace(push, gripper_state=state)).accepted
+    far = dataclasses.replace(push, gripper_state=state, tcp_to_object=np.full(T, 0.5))
+    assert not f.judge(far).accepted  # closed away from the object: no interaction predicted

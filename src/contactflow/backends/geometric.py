@@ -168,7 +168,9 @@ class GeometricInteractionFilter:
     travels with the gripper until it opens).
 
     Rejects a sample when the temporal IoU of predicted interaction frames and estimated contact
-    frames is below ``min_iou`` (both empty counts as agreement).
+    frames is below ``min_iou`` (both empty counts as agreement). Only closed-gripper frames are
+    judged: the prediction says nothing about contact with an open hand (pushes), so estimated
+    open-gripper contact neither supports nor contradicts it.
 
     Args:
         reach: TCP-to-box distance under which the gripper counts as at the object, meters.
@@ -200,7 +202,8 @@ class GeometricInteractionFilter:
 
     def judge(self, sample: InteractionSample) -> FilterDecision:
         pred = self.predict(sample)
-        est = np.asarray(sample.contact_frames, bool)
+        closed = np.asarray(sample.gripper_state) >= sample.closing_threshold
+        est = np.asarray(sample.contact_frames, bool) & closed
         union = int((pred | est).sum())
         iou = 1.0 if union == 0 else float((pred & est).sum() / union)
         ok = iou >= self.min_iou

@@ -348,7 +348,14 @@ def find_object(inp: EpisodeInputs, masks: RobotMasks, backends: RobotBackends, 
         boxes = backends.detector.detect(hidden_obs, nouns)
     with timer("3_interaction"):
         near = inp.closed if inp.closed.any() else np.ones_like(inp.closed)
-        inter = select_interacting_object(boxes, inp.kin.tcp[:, :3, 3], near, cfg.entry_margin)
+        try:
+            inter = select_interacting_object(boxes, inp.kin.tcp[:, :3, 3], near, cfg.entry_margin)
+        except EpisodeSkipped as exc:
+            if exc.code != "no_interaction" or not cfg.open_contact:
+                raise
+            # a push: the hand comes beside the object, not around it (a finger's reach further)
+            reach = cfg.entry_margin + 0.5 * inp.kin.spec.gripper.open_width + 0.02
+            inter = select_interacting_object(boxes, inp.kin.tcp[:, :3, 3], near, reach)
         label = inter.box.label
         noun = label if label in nouns or not nouns else (
             next((n for n in nouns if n.split()[-1] in label), nouns[-1]))
