@@ -107,5 +107,39 @@ def table(out: Path) -> str:
     return "\n".join(rows) + "\n\nGoals (issue 15):\n" + "\n".join(goals)
 
 
+def _manifest(folder: Path) -> list[dict]:
+    final = {}
+    for line in (folder / "manifest.jsonl").read_text().splitlines():
+        r = json.loads(line)
+        final[r["id"]] = r
+    return list(final.values())
+
+
+def sweep_table(sweep: Path, out: Path) -> str:
+    """F1@5mm of oracle_masks vs each noise alone (runs ``<embodiment>__<noise>`` in ``sweep``, on
+    the first episodes of the pick sets), next to the same episodes without noise (from the
+    ``clean_masks`` runs in ``out``)."""
+    runs = {}
+    for p in sorted(sweep.glob("*__*.json")):
+        emb, noise = p.stem.split("__", 1)
+        runs[emb, noise] = _manifest(sweep / p.stem)
+    noises = sorted({n for _, n in runs})
+    rows = ["| noise (alone) | " + " | ".join(f"{e} F1@5mm [95% CI] (episodes)" for e in EMBODIMENTS) + " |",
+            "|---|" + "---|" * len(EMBODIMENTS)]
+    fmt = lambda s: "-" if not s else f"{_cell(s, 'f1_at_5mm')} ({s['episodes']})"  # noqa: E731
+    ref = []
+    for emb in EMBODIMENTS:
+        ids = {r["id"] for (e, _), recs in runs.items() if e == emb for r in recs}
+        clean = _records(out, emb, "pick", "clean_masks") or []
+        ref.append(_agg([r["score"] for r in clean if r["id"] in ids and r.get("score")]))
+    rows.append("| none (the same episodes) | " + " | ".join(fmt(s) for s in ref) + " |")
+    for n in noises:
+        rows.append(f"| {n} | " + " | ".join(fmt(_agg(_scores(runs.get((e, n)), None))) for e in EMBODIMENTS) + " |")
+    return "\n".join(rows)
+
+
 if __name__ == "__main__":
     print(table(Path(sys.argv[1])))
+    if len(sys.argv) > 2:
+        print()
+        print(sweep_table(Path(sys.argv[2]), Path(sys.argv[1])))
