@@ -2,7 +2,8 @@
 summaries: the pipeline, the kinematics-only baseline and the oracle_pose upper bound per
 embodiment and task type, with 95% bootstrap CIs, and the issue-15 goals checked.
 
-Usage: python -m benchmarks.extract_table OUT_DIR
+Usage: python -m benchmarks.extract_table OUT_DIR [SWEEP_DIR]
+       python -m benchmarks.extract_table --rescore-kinematics OUT_DIR DATA_DIR
 OUT_DIR holds the runs ``<embodiment>_<task>_<run>/`` (their manifests) and their ``.json``
 summaries (a run counts once its summary exists), ``<run>`` one of ``noisy_masks``
 (oracle_masks + baselines, default noise), ``clean_masks`` (oracle_masks, no noise),
@@ -138,7 +139,39 @@ def sweep_table(sweep: Path, out: Path) -> str:
     return "\n".join(rows)
 
 
+def rescore_kinematics(out: Path, data: Path) -> int:
+    """Recompute the kinematics-only scores of every ``*_noisy_masks`` run in ``out`` from the
+    datasets in ``data`` (``<embodiment>_<task>/``), with the same noise and seed as the runner
+    (``DEFAULT_NOISE``, seed = episode index), and rewrite the manifests. For runs made before a
+    fix of the baseline; the pipeline's and the upper bound's scores are kept as they are."""
+    from contactflow.data.lerobot import LeRobotDataset
+    from contactflow.extract.robot.baseline import kinematics_only_flow
+    from contactflow.extract.score import score_flow
+    from contactflow.sim.noise import DEFAULT_NOISE, apply_sensor_noise
+
+    n = 0
+    for folder in sorted(out.glob("*_noisy_masks")):
+        if not folder.is_dir():
+            continue
+        name = folder.name[: -len("_noisy_masks")]
+        ds = LeRobotDataset(str(data / name))
+        lines = []
+        for line in (folder / "manifest.jsonl").read_text().splitlines():
+            r = json.loads(line)
+            if "baseline_scores" in r:
+                ep = apply_sensor_noise(ds.load_episode(r["index"]), DEFAULT_NOISE, seed=r["index"])
+                flow = kinematics_only_flow(ep, dataset_root=str(data / name))
+                r["baseline_scores"]["kinematics_only"] = score_flow(flow, ep.ground_truth["contact_patch"])
+                n += 1
+            lines.append(json.dumps(r))
+        (folder / "manifest.jsonl").write_text("\n".join(lines) + "\n")
+    return n
+
+
 if __name__ == "__main__":
+    if sys.argv[1] == "--rescore-kinematics":
+        print(f"rescored {rescore_kinematics(Path(sys.argv[2]), Path(sys.argv[3]))} episodes")
+        sys.exit(0)
     print(table(Path(sys.argv[1])))
     if len(sys.argv) > 2:
         print()

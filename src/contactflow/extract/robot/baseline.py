@@ -33,7 +33,9 @@ def kinematics_only_flow(episode: Episode, face_depth: float = 0.002, finger_sam
     g = kin.spec.gripper
     closed = np.asarray(episode.robot.gripper_state, float) >= g.closing_threshold
     axis = np.asarray(g.closing_axis, float)
-    fingers = [FingerGeometry.of(kin, links, finger_samples, seed=i) for i, links in enumerate(kin.finger_links)]
+    # the pad link of each finger (the first of its links): a WSG50 finger's bar reaches furthest
+    # in along the closing axis near the wrist, not where it grips
+    fingers = [FingerGeometry.of(kin, links[:1], finger_samples, seed=i) for i, links in enumerate(kin.finger_links)]
     T = episode.num_frames
     cam = episode.camera_stream(camera).camera
     faces = [inner_face_samples(fg, kin, int(np.argmax(closed)) if closed.any() else 0, axis, face_depth)
