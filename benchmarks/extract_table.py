@@ -70,6 +70,7 @@ METHODS = (("pipeline, oracle_masks, default noise", "noisy_masks", None),
            ("kinematics-only baseline, default noise", "noisy_masks", "kinematics_only"),
            ("upper bound: oracle_pose, default noise", "noisy_masks", "oracle_pose"),
            ("pipeline, oracle_masks, no noise", "clean_masks", None),
+           ("kinematics-only baseline, no noise", "clean_masks", "kinematics_only"),
            ("pipeline, geometric, default noise", "noisy_geometric", None))
 
 
@@ -90,7 +91,7 @@ def table(out: Path) -> str:
                     sc = _scores(_records(out, emb, task, run), method)
                 agg[name] = _agg(sc)
                 rows.append(_row(g, name, agg[name]))
-            p, k, c, geo = (agg[m[0]] for m in (METHODS[0], METHODS[1], METHODS[3], METHODS[4]))
+            p, k, c, geo = (agg[m[0]] for m in (METHODS[0], METHODS[1], METHODS[3], METHODS[5]))
             if task == "near_miss":
                 continue  # no ground-truth contact: F1 is 0 for every method; see false contact frames
             if p and k:
@@ -142,26 +143,32 @@ def sweep_table(sweep: Path, out: Path) -> str:
 def rescore_kinematics(out: Path, data: Path) -> int:
     """Recompute the kinematics-only scores of every ``*_noisy_masks`` run in ``out`` from the
     datasets in ``data`` (``<embodiment>_<task>/``), with the same noise and seed as the runner
-    (``DEFAULT_NOISE``, seed = episode index), and rewrite the manifests. For runs made before a
-    fix of the baseline; the pipeline's and the upper bound's scores are kept as they are."""
+    (``DEFAULT_NOISE``, seed = episode index), and add them (without noise) to the
+    ``*_clean_masks`` runs; rewrite the manifests. For runs made before a fix of the baseline
+    (the pipeline's and the upper bound's scores are kept as they are) and for the clean
+    baseline row (cheap: no perception)."""
     from contactflow.data.lerobot import LeRobotDataset
     from contactflow.extract.robot.baseline import kinematics_only_flow
     from contactflow.extract.score import score_flow
     from contactflow.sim.noise import DEFAULT_NOISE, apply_sensor_noise
 
     n = 0
-    for folder in sorted(out.glob("*_noisy_masks")):
+    folders = [(f, DEFAULT_NOISE) for f in sorted(out.glob("*_noisy_masks"))] + \
+        [(f, None) for f in sorted(out.glob("*_clean_masks"))]
+    for folder, noise in folders:
         if not folder.is_dir():
             continue
-        name = folder.name[: -len("_noisy_masks")]
+        name = folder.name.rsplit("_", 2)[0]
         ds = LeRobotDataset(str(data / name))
         lines = []
         for line in (folder / "manifest.jsonl").read_text().splitlines():
             r = json.loads(line)
-            if "baseline_scores" in r:
-                ep = apply_sensor_noise(ds.load_episode(r["index"]), DEFAULT_NOISE, seed=r["index"])
+            if "baseline_scores" in r or noise is None:
+                ep = ds.load_episode(r["index"])
+                ep = ep if noise is None else apply_sensor_noise(ep, noise, seed=r["index"])
                 flow = kinematics_only_flow(ep, dataset_root=str(data / name))
-                r["baseline_scores"]["kinematics_only"] = score_flow(flow, ep.ground_truth["contact_patch"])
+                score = score_flow(flow, ep.ground_truth["contact_patch"])
+                r.setdefault("baseline_scores", {})["kinematics_only"] = score
                 n += 1
             lines.append(json.dumps(r))
         (folder / "manifest.jsonl").write_text("\n".join(lines) + "\n")
