@@ -10,8 +10,9 @@ from contactflow.extract.robot import EpisodeSkipped, RobotBackends, RobotExtrac
 from contactflow.extract.score import score_flow
 
 
-def test_oracle_extraction_matches_the_ground_truth_patch(handmade_episode):
-    res = extract_robot_episode(handmade_episode)
+@pytest.mark.parametrize("backends", ["oracle_pose", "oracle_masks"])
+def test_oracle_extraction_matches_the_ground_truth_patch(handmade_episode, backends):
+    res = extract_robot_episode(handmade_episode, backends=RobotBackends.preset(backends, handmade_episode))
     s = score_flow(res.flow, handmade_episode.ground_truth["contact_patch"])
     # exact masks and calibration: no ground-truth contact point is missed, and the few extra points
     # are the finger pads' neighbours within contact_distance
@@ -19,7 +20,9 @@ def test_oracle_extraction_matches_the_ground_truth_patch(handmade_episode):
     # contact_distance lets a closing finger count one frame before it touches and one after it
     # opens, never later or earlier: the extracted interval covers the true one, one frame wider at most
     assert s["onset_frame_error"] in (-1, 0) and s["release_frame_error"] in (0, 1)
-    assert s["displacement_error_mm"] < 0.01  # carried points move exactly with the oracle object pose
+    # carried points move exactly with the object (oracle_pose); oracle_masks' box-rule points are
+    # projected onto a box fitted to the observed points, off the true faces by a fraction of a mm
+    assert s["displacement_error_mm"] < (0.01 if backends == "oracle_pose" else 0.05)
     assert res.flow.coordinate_frame == "camera" and res.flow.agents == ("gripper/left_finger", "gripper/right_finger")
     assert set(np.unique(res.flow.agent_ids)) == {0, 1}
 
