@@ -1,6 +1,6 @@
 """Robot contact-flow extraction throughput with the built-in backends, per stage.
 
-Cases: simulator episodes (320x240, Panda and Kuka-WSG50; oracle and geometric backends), run
+Cases: simulator episodes (320x240, Panda and Kuka-WSG50; oracle_masks, oracle_pose and geometric backends), run
 in this process (one core, BLAS at one thread). ``frames/s/core`` is the episode's frame count
 over the pipeline's wall time (every stage, excluding the one-time description loading that
 the per-process cache amortizes over a run); the per-stage rows give frames/s of each stage
@@ -61,7 +61,7 @@ def run(quick: bool = False) -> list[dict]:
     for ep in _episodes(quick):
         T = ep.num_frames
         episode_kinematics(ep.robot, cfg.mesh_source, cfg.decimate_cell)  # load + cache the description
-        for preset in ("oracle",) if quick else ("oracle", "geometric"):
+        for preset in ("oracle_masks",) if quick else ("oracle_masks", "oracle_pose", "geometric"):
             best = None
             for _ in range(1 if quick else 2):
                 t0 = time.perf_counter()
@@ -79,6 +79,14 @@ def run(quick: bool = False) -> list[dict]:
                               1.0 / ray, f"{T} frames; whole pipeline vs the ray-cast render of one frame"))
             out.append(result(f"{name} render stage", 1.0 / ours_render, "frames/s",
                               "trimesh ray casting (embree) render", 1.0 / ray, "numpy z-buffer, same meshes"))
+            if preset == "oracle_masks":
+                from contactflow.extract.robot.baseline import kinematics_only_flow
+
+                t0 = time.perf_counter()
+                kinematics_only_flow(ep)
+                dk = time.perf_counter() - t0
+                out.append(result(f"extract[{ep.robot.embodiment},kinematics_only] frames/s/core", T / dk, "frames/s",
+                                  "pipeline (oracle_masks)", T / dt, "the no-perception baseline"))
             for stage, sec in sorted(timings.items()):
                 if stage in ("5_render_robot",) or sec <= 0:
                     continue

@@ -10,8 +10,9 @@ from contactflow.extract.robot import EpisodeSkipped, RobotBackends, RobotExtrac
 from contactflow.extract.score import score_flow
 
 
-def test_oracle_extraction_matches_the_ground_truth_patch(handmade_episode):
-    res = extract_robot_episode(handmade_episode)
+@pytest.mark.parametrize("backends", ["oracle_pose", "oracle_masks"])
+def test_oracle_extraction_matches_the_ground_truth_patch(handmade_episode, backends):
+    res = extract_robot_episode(handmade_episode, backends=RobotBackends.preset(backends, handmade_episode))
     s = score_flow(res.flow, handmade_episode.ground_truth["contact_patch"])
     # exact masks and calibration: no ground-truth contact point is missed, and the few extra points
     # are the finger pads' neighbours within contact_distance
@@ -19,7 +20,9 @@ def test_oracle_extraction_matches_the_ground_truth_patch(handmade_episode):
     # contact_distance lets a closing finger count one frame before it touches and one after it
     # opens, never later or earlier: the extracted interval covers the true one, one frame wider at most
     assert s["onset_frame_error"] in (-1, 0) and s["release_frame_error"] in (0, 1)
-    assert s["displacement_error_mm"] < 0.01  # carried points move exactly with the oracle object pose
+    # carried points move exactly with the object (oracle_pose); oracle_masks' box-rule points are
+    # projected onto a box fitted to the observed points, off the true faces by a fraction of a mm
+    assert s["displacement_error_mm"] < (0.01 if backends == "oracle_pose" else 0.05)
     assert res.flow.coordinate_frame == "camera" and res.flow.agents == ("gripper/left_finger", "gripper/right_finger")
     assert set(np.unique(res.flow.agent_ids)) == {0, 1}
 
@@ -80,9 +83,14 @@ def test_misaligned_render_is_recovered_by_the_image_search(make_episode):
     moved = CameraStream(st.name, st.camera, shift(st.rgb.read_all()), shift(st.depth.read_all()),
                          shift(st.segmentation.read_all()), st.segmentation_labels)
     ep2 = dataclasses.replace(ep, cameras={"exterior": moved})
-    res = extract_robot_episode(ep2)
+    res = extract_robot_episode(ep2, RobotExtractionConfig(self_calibration_rounds=0))
     assert res.qc["robot_mask"]["max_shift_px"] == 2
     assert tuple(res.stages["shifts"][5]) == (2, -1)
+    # self-calibration turns the camera instead: the renders then need no shift
+    res = extract_robot_episode(ep2)
+    dy, dx = res.qc["self_calibration"]["shift_px"]
+    assert abs(dy - 2) < 0.3 and abs(dx + 1) < 0.3
+    assert res.qc["robot_mask"]["max_shift_px"] <= 1
 
 
 # ------------------------------------------------------------------ bad episodes
@@ -116,14 +124,22 @@ def test_joint_count_not_matching_the_urdf_is_skipped(handmade_episode):
 
 
 def test_gripper_that_never_closes_is_skipped(handmade_episode):
+    """Without open-gripper contact (pushes), a gripper that never closes has nothing to extract."""
     robot = dataclasses.replace(handmade_episode.robot, gripper_state=np.zeros(handmade_episode.num_frames))
-    assert _skip_code(dataclasses.replace(handmade_episode, robot=robot)) == "gripper_never_closes"
+    ep = dataclasses.replace(handmade_episode, robot=robot)
+    assert _skip_code(ep, config=RobotExtractionConfig(open_contact=False)) == "gripper_never_closes"
+    # with it (the default), contact is looked for in every frame near the object
+    res = extract_robot_episode(ep)
+    assert res.qc["phases"] == [] and res.flow.num_points > 0
 
 
 def test_empty_object_mask_is_skipped(handmade_episode):
     seg = handmade_episode.camera_stream().segmentation.read_all().copy()
     seg[seg == 2] = 1  # the cube never appears in the segmentation
-    assert _skip_code(_with_stream(handmade_episode, segmentation=seg)) == "empty_object_mask"
+    ep = _with_stream(handmade_episode, segmentation=seg)
+    # mask-based detection finds no candidate; the pose oracle has the box but no mask inside it
+    assert _skip_code(ep) == "no_candidates"
+    assert _skip_code(ep, backends=RobotBackends.preset("oracle_pose", ep)) == "empty_object_mask"
 
 
 def test_empty_robot_mask_is_skipped(handmade_episode):
@@ -159,7 +175,7 @@ def test_interaction_filter_rejection_is_recorded(handmade_episode):
 
             return FilterDecision(False, 0.0, "test filter says no")
 
-    b = RobotBackends.preset("oracle", handmade_episode)
+    b = RobotBackends.preset("oracle_masks", handmade_episode)
     b.interaction_filter = Disagree()
     res = extract_robot_episode(handmade_episode, backends=b)
     assert res.qc["status"] == "rejected" and res.qc["interaction_filter"]["reason"] == "test filter says no"
