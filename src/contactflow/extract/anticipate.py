@@ -1,61 +1,155 @@
 """Inference-time contact flow (paper Sec. 3.3.3): the contact flow a planned end-effector
-trajectory would produce, synthesized with the extraction's own geometry.
+trajectory would produce, built *exactly as* robot extraction builds it.
 
 Inputs: the planned TCP poses ``T_world_tcp`` (T, 4, 4) and gripper state (T,) (0 open .. 1
-closed), the embodiment (its description gives the fingers' shape and how they move with the
-opening joints), the camera, and a recovered object model: surface points in the world at the
-first frame (from a mesh placed at its recovered pose; ``contactflow.extract.object_pose``
-recovers the pose with PCA alignment + trimmed ICP against the observed cloud).
+closed), the embodiment, the camera, and the object as known at the first frame
+(:class:`AnticipatedObject`):
 
-Per frame: the fingers are posed as the trajectory and gripper state dictate (forward kinematics
-of the gripper alone, hung from the planned TCP); while the gripper is closed, object surface
-points within ``contact_distance`` of a finger's surface are in contact; once the wrist moves
-(``lock_motion``) the last contact set moves rigidly with the grip frame until the gripper opens
-(the same rules, code and track/Hough stages as ``contactflow.extract.robot``).
+- :func:`recover_object` (the default): the object recovered from the first RGB-D frame and its
+  mask by ``contactflow.extract.object_pose`` (the partial cloud as the model, posed by
+  ``recover_object_pose``; SAM 3D Objects plugs into the same slot), its box fitted upright on
+  the support plane as the geometric detector fits boxes. What extraction with the geometric
+  backends knows about the object at its reference frame.
+- :func:`object_from_surface`: whole-surface samples of a known mesh (the simulator's, at its
+  first-frame pose): an *upper bound* that knows the unobserved back of the object.
+
+Per frame the same code as extraction runs (``contactflow.extract.robot.frame_contact`` with a
+``RobotExtractionConfig``): the fingers posed by the gripper's own forward kinematics hung from
+the planned TCP; contact looked for only while the TCP is within ``approach_margin`` of the box;
+the front/back finger rule (front: object points within ``contact_distance`` of the finger;
+back: the rendered finger behind the object and the box rule, or the whole surface when known);
+base confidence ``exp(-(d / closeness_sigma)^2 / 2)``; the rigid carry once the wrist moved
+``lock_motion`` and the release rule; then track ids, Hough-smoothed displacements and the core
+confidence modulation. The object is static until it is carried (a plan has no observation of
+later frames).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial import cKDTree
 
-from contactflow.backends import OracleDetector3D
+from contactflow.backends.protocols import Box3D
 from contactflow.core.camera import Camera
 from contactflow.core.errors import ValidationError
 from contactflow.core.flow import ContactFlow
 from contactflow.core.transforms import invert, make_pose, transform_points
 from contactflow.core.validate import check_array
-from contactflow.data.embodiments import EmbodimentSpec, get_embodiment
-from contactflow.data.lerobot import LeRobotDataset
-from contactflow.extract.hough import HoughParams
+from contactflow.data.embodiments import EmbodimentSpec
+from contactflow.extract.robot.config import RobotExtractionConfig
 from contactflow.extract.robot.contact import FingerGeometry
+from contactflow.extract.robot.frame_contact import finger_contact_frame, flow_from_frame_points, wrist_moved
 from contactflow.extract.robot.kinematics import EpisodeKinematics
-from contactflow.extract.robot.tracks import FramePoints, assign_track_ids, displacements
-from contactflow.extract.score import aggregate_scores, score_flow
-from contactflow.geometry.description import load_robot_model
+from contactflow.extract.robot.scene import ObservedObject, moved_object_model
+from contactflow.extract.robot.tracks import FramePoints
+
+EXTRACTOR = "contactflow.extract.anticipate"
 
 
-@dataclass(frozen=True)
-class AnticipationConfig:
-    """Parameters of :func:`anticipate_contact_flow`.
+@dataclass
+class AnticipatedObject:
+    """The object as anticipation knows it at the first frame.
 
     Attributes:
-        contact_distance: object points within this distance of a finger are in contact, meters.
-        finger_samples: surface samples per finger.
-        lock_motion: the contact set is carried rigidly once the wrist moved this far since the
-            first contact, meters.
-        release_state_drop: while carrying, a fall of the gripper state by this much below its
-            maximum counts as opening.
-        hough: displacement smoothing.
+        model: points (world), their pixels, mask, depth and box (the extraction's ObservedObject).
+        surface: (M, 3) whole-surface samples (world) when a full model is known, else None
+            (the back-finger box rule is used, as in extraction without an oracle surface).
+        source: where it came from (``"object_pose:partial_cloud"``, ``"oracle_mesh (upper bound)"``).
+        report: JSON-serialisable provenance (pose-recovery gates ...).
     """
 
-    contact_distance: float = 0.007
-    finger_samples: int = 3000
-    lock_motion: float = 0.002
-    release_state_drop: float = 0.03
-    hough: HoughParams = HoughParams()
+    model: ObservedObject
+    surface: np.ndarray | None = None
+    source: str = ""
+    report: dict = field(default_factory=dict)
+
+
+def _project_model(points_world: np.ndarray, camera: Camera, box: Box3D, unique_keys: bool) -> ObservedObject:
+    uv, z = camera.project(camera.world_to_cam(points_world))
+    row, col, inside = camera.pixel_of(uv)
+    inside &= z > 0
+    H, W = camera.height, camera.width
+    flat = np.where(inside, row * W + col, 0).astype(np.int64)
+    depth = np.full(H * W, np.inf, np.float32)
+    np.minimum.at(depth, flat[inside], z[inside].astype(np.float32))
+    mask = np.isfinite(depth).reshape(H, W)
+    keys = np.arange(len(points_world), dtype=np.int64) if unique_keys else flat
+    return ObservedObject(np.asarray(points_world, np.float64), keys, mask, depth.reshape(H, W), box, 0)
+
+
+def upright_box(points_world: np.ndarray, label: str, source: str, floor: float | None = None,
+                step_deg: float = 1.0) -> Box3D:
+    """The smallest-footprint upright box around (N, 3) points (yaw searched in ``step_deg``
+    steps: principal axes are degenerate for square footprints), from ``floor`` (or the lowest
+    point) to the highest point."""
+    pts = np.asarray(points_world, np.float64)
+    best = None
+    for a in np.deg2rad(np.arange(0.0, 90.0, step_deg)):
+        R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+        q = pts[:, :2] @ R
+        lo, hi = q.min(0), q.max(0)
+        area = float(np.prod(hi - lo))
+        if best is None or area < best[0]:
+            best = (area, a, lo, hi)
+    _, a, lo, hi = best
+    z0 = float(pts[:, 2].min()) if floor is None else float(floor)
+    z1 = float(pts[:, 2].max())
+    c2 = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]) @ ((lo + hi) / 2)
+    T = make_pose(np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1.0]]),
+                  np.array([c2[0], c2[1], (z0 + z1) / 2]))
+    return Box3D(label, T, np.array([hi[0] - lo[0], hi[1] - lo[1], z1 - z0]), 1.0, source)
+
+
+def object_from_surface(surface_world: np.ndarray, camera: Camera, label: str = "object",
+                        source: str = "oracle_mesh (upper bound)") -> AnticipatedObject:
+    """A known whole surface (e.g. the simulator's mesh at its first-frame pose) as the object:
+    the upper bound of anticipation (it knows the back of the object). Its box is fitted upright
+    around the samples; the samples' keys are their indices (capped at H * W samples)."""
+    pts = check_array("surface_world", surface_world, (None, 3), dtype=np.float64)
+    if len(pts) == 0:
+        raise ValidationError("surface_world", "a non-empty object model", "0 points")
+    pts = pts[: camera.height * camera.width]
+    box = upright_box(pts, label, source)
+    return AnticipatedObject(_project_model(pts, camera, box, unique_keys=True), pts, source, {"points": len(pts)})
+
+
+def recover_object(rgb: np.ndarray, depth: np.ndarray, mask: np.ndarray, camera: Camera, label: str = "object",
+                   pose_config=None) -> AnticipatedObject:
+    """The object recovered from one RGB-D frame and its mask by ``contactflow.extract.object_pose``.
+
+    The model is the observed partial cloud (``PartialCloudReconstructor``; the slot SAM 3D Objects
+    fills with a full model), posed by ``recover_object_pose`` (its gates are in ``report``); the
+    box is fitted upright on the support plane found in the frame (as ``SupportPlaneDetector3D``
+    fits the boxes extraction starts from).
+
+    Raises:
+        ValidationError: too few object pixels with valid depth.
+    """
+    from contactflow.backends.geometric import fit_support_plane
+    from contactflow.extract.object_pose import (
+        ObjectObservation,
+        PartialCloudReconstructor,
+        posed_points,
+        recover_object_pose,
+    )
+
+    obs = ObjectObservation.from_frame(np.asarray(rgb), np.asarray(depth, np.float32), np.asarray(mask, bool), camera,
+                                       min_points=5)
+    rec = PartialCloudReconstructor().reconstruct(obs)
+    res = recover_object_pose(rec.model, obs, pose_config, rec.T_cam_object, rec.scale)
+    pts_cam = posed_points(res.model.points, res.T_cam_object, res.scale)
+    pts_world = camera.cam_to_world(pts_cam)
+    cloud = camera.depth_to_pointmap(np.asarray(depth, np.float32)).reshape(-1, 3)
+    cloud = camera.cam_to_world(cloud[np.isfinite(cloud).all(1)].astype(np.float64))
+    plane = fit_support_plane(cloud)
+    box = upright_box(pts_world, label, "object_pose:partial_cloud", floor=plane.offset if plane is not None else None)
+    ext = box.extents
+    model = _project_model(pts_world, camera, box, unique_keys=False)
+    report = {"reconstructor": rec.__class__.__name__ if hasattr(rec, "__class__") else "partial_cloud",
+              "points": int(len(pts_world)), "gates": res.gates.to_dict(), "accepted_stages": list(res.accepted_stages),
+              "box_extents_m": [float(e) for e in ext]}
+    return AnticipatedObject(model, None, "object_pose:partial_cloud", report)
 
 
 def gripper_kinematics(spec: EmbodimentSpec, T_world_tcp: np.ndarray, gripper_state: np.ndarray,
@@ -63,6 +157,8 @@ def gripper_kinematics(spec: EmbodimentSpec, T_world_tcp: np.ndarray, gripper_st
     """Finger link poses for a planned TCP trajectory: the gripper's own forward kinematics
     (opening joints from the state, held joints at their positions, arm joints irrelevant) hung
     from ``T_world_tcp``."""
+    from contactflow.geometry.description import load_robot_model
+
     model = load_robot_model(spec.resolve_path(), mesh_source, 0.02)
     g = spec.gripper
     T = len(T_world_tcp)
@@ -89,9 +185,49 @@ def gripper_kinematics(spec: EmbodimentSpec, T_world_tcp: np.ndarray, gripper_st
     return EpisodeKinematics(model, spec, poses, np.asarray(T_world_tcp, float), fingers, grip)
 
 
+def contact_limited_state(spec: EmbodimentSpec, T_world_tcp: np.ndarray, gripper_state: np.ndarray, box: Box3D,
+                          mesh_source: str = "visual", samples: int = 600, iterations: int = 10) -> np.ndarray:
+    """The finger opening a closing gripper really reaches: a plan commands "closed" (the fingers
+    would meet), the real fingers stop at the object. Per frame, where the commanded state puts a
+    finger inside the object's box, the state is lowered (bisection) to the largest one whose
+    fingers stay outside the box shrunk by 1 mm. Only the finger poses use it; "closed" is still
+    decided by the commanded state."""
+    state = np.clip(np.asarray(gripper_state, float), 0, 1)
+    kin = gripper_kinematics(spec, T_world_tcp, state, mesh_source)
+    fingers = [FingerGeometry.of(kin, links, samples, seed=i) for i, links in enumerate(kin.finger_links)]
+
+    def penetrates(s: np.ndarray) -> np.ndarray:
+        k = gripper_kinematics(spec, T_world_tcp, s, mesh_source)
+        return np.array([any(box.contains(fg.samples_world(k, t), -0.001).any() for fg in fingers)
+                         for t in range(len(s))])
+
+    bad = penetrates(state) & (state > 0)
+    if not bad.any():
+        return state
+    lo, hi = np.zeros_like(state), state.copy()
+    for _ in range(iterations):
+        mid = np.where(bad, 0.5 * (lo + hi), state)
+        pen = penetrates(mid)
+        hi = np.where(bad & pen, mid, hi)
+        lo = np.where(bad & ~pen, mid, lo)
+    out = np.where(bad, lo, state)
+    # once the fingers stopped on the object they stay there while the gripper is held closed
+    # (the object then moves with them, so the static box no longer stops them)
+    limit = None
+    for t in range(len(out)):
+        if state[t] <= 0:
+            limit = None
+            continue
+        if bad[t]:
+            limit = out[t] if limit is None else min(limit, out[t])
+        if limit is not None:
+            out[t] = min(state[t], limit)
+    return out
+
+
 def anticipate_contact_flow(T_world_tcp: np.ndarray, gripper_state: np.ndarray, spec: EmbodimentSpec,
-                            camera: Camera, object_points_world: np.ndarray, fps: float,
-                            config: AnticipationConfig | None = None) -> ContactFlow:
+                            camera: Camera, obj, fps: float, config: RobotExtractionConfig | None = None,
+                            kinematics: EpisodeKinematics | None = None) -> ContactFlow:
     """The anticipated contact flow of a planned trajectory (camera frame).
 
     Args:
@@ -99,77 +235,88 @@ def anticipate_contact_flow(T_world_tcp: np.ndarray, gripper_state: np.ndarray, 
         gripper_state: (T,) planned gripper state, 0 open .. 1 closed.
         spec: the embodiment executing it.
         camera: the camera the flow is expressed in.
-        object_points_world: (N, 3) surface samples of the recovered object at the first frame.
+        obj: an :class:`AnticipatedObject`, or (N, 3) whole-surface samples of the object at the
+            first frame (world; :func:`object_from_surface`).
         fps: frame rate of the trajectory.
+        config: the robot extraction config (the same geometry and confidence rule).
+        kinematics: finger poses to use instead of hanging the gripper from ``T_world_tcp``
+            (e.g. a recorded episode's full forward kinematics).
     """
-    cfg = config or AnticipationConfig()
+    cfg = config or RobotExtractionConfig()
     T_world_tcp = check_array("T_world_tcp", T_world_tcp, (None, 4, 4), dtype=np.float64)
     T = len(T_world_tcp)
     state = check_array("gripper_state", gripper_state, (T,), dtype=np.float64)
-    obj0 = check_array("object_points_world", object_points_world, (None, 3), dtype=np.float64)
-    if len(obj0) == 0:
-        raise ValidationError("object_points_world", "a non-empty object model", "0 points")
-    kin = gripper_kinematics(spec, T_world_tcp, state)
+    if not isinstance(obj, AnticipatedObject):
+        obj = object_from_surface(np.asarray(obj, np.float64), camera)
+    if kinematics is None:
+        reached = contact_limited_state(spec, T_world_tcp, state, obj.model.box, cfg.mesh_source)
+        kinematics = gripper_kinematics(spec, T_world_tcp, reached, cfg.mesh_source)
+    kin = kinematics
     g = spec.gripper
     closed = state >= g.closing_threshold
     fingers = [FingerGeometry.of(kin, links, cfg.finger_samples, seed=i) for i, links in enumerate(kin.finger_links)]
     frames = [FramePoints() for _ in range(T)]
-    obj = obj0
-    carry, first, last, armed = None, None, None, True
+    model = obj.model
+    surface = obj.surface
+    carry, first_contact, prev_free, armed, phase_id, closed_from = None, None, None, True, 0, None
     for t in range(T):
         if carry is not None:
-            carry["max"] = max(carry["max"], state[t - 1])
-            if closed[t] and state[t] >= carry["max"] - cfg.release_state_drop:
-                M = kin.grip[t] @ invert(carry["T"])
+            carry["max_state"] = max(carry["max_state"], float(state[t - 1]))
+            opened = not closed[t] or state[t] < carry["max_state"] - cfg.release_state_drop
+            if not opened:
                 p = carry["points"]
+                M = kin.grip[t] @ invert(carry["T_lock"])
                 frames[t] = FramePoints(transform_points(M, p.points), p.agents, p.keys, p.weights,
                                         carried_from=carry["lock"])
-                frames[t - 1].motion = kin.grip[t] @ invert(kin.grip[t - 1])
+                frames[t - 1].motion = kin.grip[t] @ invert(kin.grip[t - 1]) if len(frames[t - 1]) else None
                 continue
-            obj = transform_points(kin.grip[t - 1] @ invert(carry["T"]), carry["object"])  # where it was left
-            carry, first, last, armed = None, None, None, False
+            moved = kin.grip[t - 1] @ invert(carry["T_lock"])  # the object stays where it was let go
+            model = moved_object_model(carry["model"], moved, camera, t)
+            if surface is not None:
+                surface = transform_points(moved, carry["surface"])
+            carry, first_contact, armed = None, None, False
+            phase_id += 1
         if not closed[t]:
-            first, last, armed = None, None, True
+            armed, first_contact, prev_free, closed_from = True, None, None, None
             continue
-        if armed and first is not None and last is not None:
-            moved = np.linalg.norm(kin.grip[t][:3, 3] - first[:3, 3])
-            if moved > cfg.lock_motion:
-                lock_t, p = last
-                carry = {"points": p, "T": kin.grip[lock_t].copy(), "lock": lock_t, "max": float(state[lock_t]),
-                         "object": obj}
-                M = kin.grip[t] @ invert(carry["T"])
-                frames[t] = FramePoints(transform_points(M, p.points), p.agents, p.keys, p.weights, carried_from=lock_t)
-                frames[t - 1].motion = M if lock_t == t - 1 else None
-                continue
-        pts, ags, keys, w = [], [], [], []
-        for i, fg in enumerate(fingers):
-            samples = fg.samples_world(kin, t)
-            d, _ = cKDTree(samples).query(obj, k=1, distance_upper_bound=cfg.contact_distance)
-            hit = np.isfinite(d)
-            pts.append(obj[hit])
-            ags.append(np.full(int(hit.sum()), i, np.int16))
-            keys.append(np.nonzero(hit)[0].astype(np.int64))
-            w.append(np.exp(-0.5 * (d[hit] / cfg.contact_distance) ** 2))
-        fp = FramePoints(np.concatenate(pts), np.concatenate(ags), np.concatenate(keys), np.concatenate(w))
-        if len(fp):
-            frames[t] = fp
-            last = (t, fp)
-            if armed and first is None:
-                first = kin.grip[t].copy()
-    ids = assign_track_ids(frames, 0.004)
-    disp, _ = displacements(frames, ids, 0.004, cfg.hough)
-    packed = [np.concatenate([f.points, d, np.clip(f.weights, 0, 1)[:, None]], 1).astype(np.float32)
-              if len(f) else np.zeros((0, 7), np.float32) for f, d in zip(frames, disp)]
-    flow = ContactFlow.from_frames(packed, fps, camera, ids, [f.agents for f in frames], agents=tuple(g.finger_labels),
-                                   coordinate_frame="world",
-                                   metadata={"extractor": "contactflow.extract.anticipate", "embodiment": spec.name})
-    return flow.to_camera(camera)
+        if closed_from is None:
+            closed_from = t
+        if armed and first_contact is not None and prev_free is not None and \
+                wrist_moved(kin.grip[t], first_contact, cfg.lock_motion):
+            lock_t, p = prev_free
+            carry = {"points": p, "T_lock": kin.grip[lock_t].copy(), "lock": lock_t, "model": model,
+                     "surface": surface, "max_state": float(state[lock_t])}
+            M = kin.grip[t] @ invert(carry["T_lock"])
+            frames[t] = FramePoints(transform_points(M, p.points), p.agents, p.keys, p.weights, carried_from=lock_t)
+            frames[t - 1].motion = M if lock_t == t - 1 else None
+            prev_free = None
+            continue
+        b = model.box
+        carried_box = Box3D(b.label, kin.grip[t] @ invert(kin.grip[closed_from]) @ b.T_world_box, b.extents, b.score,
+                            b.source)
+        tcp_t = kin.tcp[t, :3, 3][None]
+        if min(bx.distance(tcp_t)[0] for bx in (b, carried_box)) > cfg.approach_margin:
+            continue
+        fp, _ = finger_contact_frame(kin, t, fingers, model, model, camera, cfg, phase_id, surface)
+        if not len(fp):
+            continue
+        if armed and first_contact is None:
+            first_contact = kin.grip[t].copy()
+        frames[t] = fp
+        prev_free = (t, fp)
+    meta = {"extractor": EXTRACTOR, "embodiment": spec.name, "object_source": obj.source}
+    return flow_from_frame_points(frames, fps, camera, tuple(g.finger_labels), cfg, meta)
 
 
 def score_dataset(dataset: str, samples: int = 6000) -> dict:
     """Anticipate every episode of a simulator dataset from its recorded TCP trajectory and gripper
     state, with the dataset's object mesh at its first-frame pose as the recovered model, and
     score against the ground-truth patch (episodes without a usable mesh are left out)."""
+    from contactflow.backends import OracleDetector3D
+    from contactflow.data.embodiments import get_embodiment
+    from contactflow.data.lerobot import LeRobotDataset
+    from contactflow.extract.score import aggregate_scores, score_flow
+
     ds = LeRobotDataset(dataset)
     per, skipped = [], []
     for i in range(len(ds)):
@@ -183,6 +330,8 @@ def score_dataset(dataset: str, samples: int = 6000) -> dict:
             skipped.append(ep.episode_id)
             continue
         flow = anticipate_contact_flow(ep.robot.ee_pose, ep.robot.gripper_state, get_embodiment(ep.robot.embodiment),
-                                       ep.camera_stream().camera, surface, ep.fps)
+                                       ep.camera_stream().camera, object_from_surface(surface, ep.camera_stream().camera),
+                                       ep.fps)
         per.append(score_flow(flow, ep.ground_truth["contact_patch"]))
     return {"dataset": str(dataset), "scored": len(per), "skipped": skipped, "score": aggregate_scores(per)}
+

@@ -177,6 +177,9 @@ class SimConfig:
         max_surface_points: cap on the number of surface samples per object.
         record_depth: record metric depth.
         record_segmentation: record the segmentation.
+        grasp_offset: (along the object's long side, along the closing direction, up) offset of
+            the planned grasp point, meters (a perturbed plan; (0, 0, 0) = the scripted grasp).
+        place_offset: (x, y) world offset of the planned place point, meters.
     """
 
     embodiment: str = "panda"
@@ -206,6 +209,8 @@ class SimConfig:
     max_surface_points: int = 6000
     record_depth: bool = True
     record_segmentation: bool = True
+    grasp_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    place_offset: tuple[float, float] = (0.0, 0.0)
 
     def __post_init__(self):
         get_embodiment(self.embodiment)
@@ -243,6 +248,10 @@ class SimConfig:
         if self.surface_density_per_cm2 <= 0 or self.max_surface_points < 64:
             raise ValidationError("surface_density_per_cm2/max_surface_points", "> 0 and >= 64",
                                   f"{self.surface_density_per_cm2}, {self.max_surface_points}")
+        if len(self.grasp_offset) != 3 or len(self.place_offset) != 2 or \
+                not all(abs(float(v)) <= 0.2 for v in (*self.grasp_offset, *self.place_offset)):
+            raise ValidationError("grasp_offset/place_offset", "3 and 2 offsets of at most 0.2 m",
+                                  f"{self.grasp_offset}, {self.place_offset}")
         c = self.camera
         _check_range("camera.distance", c.distance, 0.2, 10.0)
         _check_range("camera.elevation_deg", c.elevation_deg, 5.0, 89.0)
@@ -280,7 +289,7 @@ class SimConfig:
         for key, kind in nested.items():
             if isinstance(d.get(key), dict):
                 d[key] = kind(**{k: tuple(v) if isinstance(v, list) else v for k, v in d[key].items()})
-        for key in ("objects", "failure_modes", "distractors", "distractor_objects"):
+        for key in ("objects", "failure_modes", "distractors", "distractor_objects", "grasp_offset", "place_offset"):
             if key in d and isinstance(d[key], list):
                 d[key] = tuple(d[key])
         return cls(**d)

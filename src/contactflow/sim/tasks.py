@@ -194,12 +194,19 @@ def plan_pick_and_place(scene: Scene, config: SimConfig, phases: PhaseDurations,
     carry_z = TABLE_TOP_Z + ws.carry_height
     tray = scene.tray_center
     height_below_tcp = grasp.center[2] - grasp.z_bottom
-    place = np.array([tray[0], tray[1], TABLE_TOP_Z + 0.012 * ws.tray_scale / 0.5 + height_below_tcp + 0.015])
-    above_tray = np.array([tray[0], tray[1], carry_z])
+    px, py = tray[0] + float(config.place_offset[0]), tray[1] + float(config.place_offset[1])
+    place = np.array([px, py, TABLE_TOP_Z + 0.012 * ws.tray_scale / 0.5 + height_below_tcp + 0.015])
+    above_tray = np.array([px, py, carry_z])
     details = {"grasp_point": grasp.center.tolist(), "grasp_yaw": yaw, "finger_reach": reach,
                "object_half_width": grasp.half_width, "object_half_length": grasp.half_length}
 
     target = grasp.center.copy()
+    if any(config.grasp_offset):  # a perturbed plan (contactflow.verify proposes these)
+        o = config.grasp_offset
+        target = target + o[0] * grasp.side_dir + o[1] * grasp.closing_dir + np.array([0.0, 0.0, o[2]])
+        details["perturbed_grasp_offset"] = [float(v) for v in o]
+    if any(config.place_offset):
+        details["perturbed_place_offset"] = [float(v) for v in config.place_offset]
     if failure_mode == "missed_grasp":
         sign = 1.0 if rng.uniform() < 0.5 else -1.0
         offset = sign * (grasp.half_length + 0.03) * grasp.side_dir
