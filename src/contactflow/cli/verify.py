@@ -1,53 +1,140 @@
-"""`contactflow verify`: propose-imagine-verify-act on simulated scenes, with the judge scored
-against what really happens when every candidate is executed."""
+"""`contactflow verify`: propose-imagine-verify-act on simulated held-out scenes, with the judge
+scored against what really happens when every candidate is executed, beside the baselines
+(base rate, reject-all, random pick) and the simulator-as-world-model upper bound.
+
+`--policy-eval` also (and only) prints the world model as a policy evaluator: success judged on
+imagined rollouts vs real success for policies mixing the candidate strategies (Pearson and
+Spearman correlation with scene-bootstrap CIs)."""
 
 from __future__ import annotations
 
 import json
-from dataclasses import replace
-from pathlib import Path
 
 from contactflow.cli.verbs import VERBS
-from contactflow.core.atomic import atomic_write_json
-from contactflow.demo.config import HELDOUT_SEED_BASE
-from contactflow.demo.run import MODELS_DIR
-from contactflow.demo.scenes import demo_sim_config
-from contactflow.model.world_model import ContactFlowWorldModel
-from contactflow.verify.sim import measure_verifier
 
 
 def register(subparsers) -> None:
+    from contactflow.model.configuration_contactflow import DECODE_MODES
+
     p = subparsers.add_parser("verify", help=VERBS["verify"], description=__doc__)
     p.add_argument("--model", default="demo_contactflow",
                    help="world model: a checkpoint folder, a committed demo model name (default "
-                        "demo_contactflow), or 'simulator' (the simulator as a perfect world model: the upper bound)")
-    p.add_argument("--scenes", type=int, default=3, help="simulated scenes (default 3)")
+                        "demo_contactflow), or 'simulator' (only the simulator as a perfect world model: the upper bound)")
+    p.add_argument("--scenes", type=int, default=3, help="held-out simulated scenes per embodiment (default 3)")
     p.add_argument("--seed", type=int, default=0, help="first scene seed offset")
-    p.add_argument("--embodiment", default="panda")
+    p.add_argument("--embodiment", default="panda", nargs="+", help="one or more embodiments (panda kuka_wsg50)")
+    p.add_argument("--candidates", "-K", type=int, default=6,
+                   help="K candidates per scene: the 4 strategies, then perturbed clean plans (default 6)")
+    p.add_argument("--rounds", type=int, default=1, help="proposal rounds before giving up without acting")
+    p.add_argument("--threshold", type=float, default=0.5, help="minimum judge confidence to accept (default 0.5)")
     p.add_argument("--steps", type=int, default=20, help="world-model sampling steps")
+    p.add_argument("--decode", default="direct", choices=DECODE_MODES, help="how imagined latents become frames")
+    p.add_argument("--guidance", type=float, default=1.0, help="classifier-free guidance on the control")
+    p.add_argument("--judge", default="color", choices=("color", "openai", "gemini"),
+                   help="color: the built-in object-tracking judge; openai: an OpenAI-compatible /chat/completions "
+                        "VLM; gemini: Gemini's REST API")
+    p.add_argument("--judge-model", default=None, help="VLM model name (openai/gemini judges)")
+    p.add_argument("--judge-base-url", default=None,
+                   help="VLM endpoint root, e.g. http://127.0.0.1:8000/v1 (no credentials in it)")
+    p.add_argument("--judge-api-key-env", default=None,
+                   help="environment variable holding the API key (default OPENAI_API_KEY / GEMINI_API_KEY)")
+    p.add_argument("--judge-votes", type=int, default=1, help="VLM answers per video (majority decides)")
+    p.add_argument("--no-simulator-bound", action="store_true", help="skip the simulator-as-world-model bound")
+    p.add_argument("--no-oracle-anticipation", action="store_true",
+                   help="skip the oracle-mesh anticipation F1 (upper bound of the recovered object's)")
+    p.add_argument("--policy-eval", action="store_true",
+                   help="print the world model as a policy evaluator (correlations across policies)")
+    p.add_argument("--save", default=None, help="save per candidate the imagined video, judge masks, verdict here")
+    p.add_argument("--time-limit", type=float, default=None, help="stop starting new scenes after this many seconds")
     p.add_argument("--out", default=None, help="write the result as JSON here")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=run)
 
 
+def make_judge(args):
+    import os
+
+    from contactflow.verify.judges import ColorTrackJudge, GeminiJudge, OpenAICompatibleJudge
+
+    if args.judge == "color":
+        return ColorTrackJudge()
+    if args.judge == "openai":
+        return OpenAICompatibleJudge(args.judge_model or "gpt-4o",
+                                     args.judge_base_url or os.environ.get("OPENAI_BASE_URL", "https://api.openai.com/v1"),
+                                     api_key_env=args.judge_api_key_env or "OPENAI_API_KEY", votes=args.judge_votes)
+    return GeminiJudge(args.judge_model or "gemini-2.5-pro",
+                       args.judge_base_url or "https://generativelanguage.googleapis.com",
+                       api_key_env=args.judge_api_key_env or "GEMINI_API_KEY", votes=args.judge_votes)
+
+
+def _fmt(ci: dict | None) -> str:
+    if not ci or ci.get("value") is None:
+        return "undefined"
+    lo, hi = ci["ci"]
+    return f"{ci['value']:.2f} [{lo:.2f}, {hi:.2f}]" if lo is not None else f"{ci['value']:.2f}"
+
+
 def run(args) -> int:
-    model = args.model
-    if model != "simulator":
-        path = Path(model) if Path(model).is_dir() else MODELS_DIR / model
+    from dataclasses import replace
+    from pathlib import Path
+
+    from contactflow.demo.config import HELDOUT_SEED_BASE
+    from contactflow.demo.run import MODELS_DIR
+    from contactflow.demo.scenes import demo_sim_config
+    from contactflow.verify.sim import measure_verifier
+
+    model = None
+    model_name = args.model
+    if args.model != "simulator":
+        from contactflow.model.world_model import ContactFlowWorldModel
+
+        path = Path(args.model) if Path(args.model).is_dir() else MODELS_DIR / args.model
         model = ContactFlowWorldModel.from_pretrained(path)
-    config = replace(demo_sim_config(), embodiment=args.embodiment)
+    judge = make_judge(args)
+    embodiments = args.embodiment if isinstance(args.embodiment, list) else [args.embodiment]
     seeds = [HELDOUT_SEED_BASE + 500_000 + args.seed + i for i in range(args.scenes)]
-    result = measure_verifier(model, config, seeds, steps=args.steps, progress=not args.no_progress)
+    results = {}
+    for emb in embodiments:
+        config = replace(demo_sim_config(), embodiment=emb)
+        results[emb] = measure_verifier(
+            model, config, seeds, judge=judge, steps=args.steps, num_candidates=args.candidates, rounds=args.rounds,
+            threshold=args.threshold, decode=args.decode, guidance=args.guidance,
+            simulator_bound=not args.no_simulator_bound or model is None,
+            oracle_anticipation=not args.no_oracle_anticipation, save_dir=args.save, progress=not args.no_progress,
+            time_limit_s=args.time_limit)
+        results[emb]["model_name"] = model_name
+    out = {"command": "contactflow verify", "model": model_name, "seeds": [seeds[0], seeds[-1]], "embodiments": results}
     if args.out:
-        atomic_write_json(args.out, result)
+        from contactflow.core.atomic import atomic_write_json
+
+        atomic_write_json(args.out, out)
     if args.json:
-        print(json.dumps(result, indent=2))
+        print(json.dumps(out, indent=2))
         return 0
-    c = result["confusion"]
-    n = c["tp"] + c["fp"] + c["tn"] + c["fn"]
-    print(f"scenes {len(result['scenes'])}, candidates {n}, judge {result['judge']}")
-    print(f"judge vs reality: precision {c['precision']}, recall {c['recall']}, accuracy {c['accuracy']:.2f}; "
-          f"success rate without verification {c['base_success_rate']:.2f}")
-    print(f"acted in {result['acted_fraction']:.0%} of scenes; success when acting: {result['executed_success_rate']}")
+    for emb, r in results.items():
+        s = r["summary"]
+        print(f"== {emb}: {s['scenes']} scenes x {r['num_candidates']} candidates, judge {r['judge']} "
+              f"({r['judge_tracker']}), threshold {r['threshold']}, decode {r['decode']}")
+        print(f"base success rate {_fmt(s['base_success_rate'])}; random pick executes "
+              f"{_fmt(s['baselines']['random_pick']['executed_success'])}; reject-all never acts (recall 0)")
+        for wm in ("model", "simulator"):
+            if wm in s:
+                m = s[wm]
+                label = model_name if wm == "model" else "simulator (upper bound)"
+                print(f"{label:>28}: precision {_fmt(m['precision'])}, recall {_fmt(m['recall'])}, accuracy "
+                      f"{_fmt(m['accuracy'])}; acted {m['acted_fraction']:.0%}, executed success "
+                      f"{_fmt(m['executed_success'])}")
+        for src in ("anticipation_recovered", "anticipation_oracle_mesh"):
+            if src in s:
+                print(f"{src}: F1@1cm vs executed ground truth {_fmt(s[src]['f1_at_1cm_mean'])}")
+        if args.policy_eval:
+            pe = r["policy_evaluation"]
+            for p, v in pe["policies"].items():
+                print(f"  policy {p:>13}: real {v['real_success']:.2f}" +
+                      "".join(f", judged_{w} {v[f'judged_{w}']:.2f}" for w in ("model", "simulator")
+                              if f"judged_{w}" in v))
+            for wm in ("model", "simulator"):
+                if wm in pe:
+                    print(f"  {wm}: Pearson {_fmt(pe[wm]['pearson'])}, Spearman {_fmt(pe[wm]['spearman'])}")
     return 0

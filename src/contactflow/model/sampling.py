@@ -47,7 +47,8 @@ def sample_latents(model, first_frame: np.ndarray, control: torch.Tensor, prompt
 
     Args:
         model: a ContactFlowWorldModel.
-        first_frame: (H, W, 3) uint8, sized for the model (``check_clip_size``).
+        first_frame: (H, W, 3) uint8, sized for the model (``check_clip_size``), or (K, H, W, 3):
+            one first frame per candidate.
         control: (K, 7, T, H, W) float32 control video (:func:`control_video`).
         guidance: ``v_uncond + g (v_cond - v_uncond)`` with the control zeroed for ``v_uncond``.
         seed: noise seed (same seed, same result).
@@ -56,11 +57,15 @@ def sample_latents(model, first_frame: np.ndarray, control: torch.Tensor, prompt
         The final latents; latent frame 0 is the first frame's own (``z0``).
     """
     K, _, T = control.shape[:3]
-    H, W = first_frame.shape[:2]
+    H, W = first_frame.shape[-3:-1]
     device = model.device
-    frame = torch.from_numpy(first_frame.astype(np.float32) / 127.5 - 1.0).permute(2, 0, 1)[None, :, None].to(device)
-    cond1 = model.first_frame_latents(frame, T)
-    cond = {k: v.expand(K, *v.shape[1:]) for k, v in cond1.items()}
+    if first_frame.ndim == 4:  # one first frame per candidate
+        frames = torch.from_numpy(first_frame.astype(np.float32) / 127.5 - 1.0).permute(0, 3, 1, 2)[:, :, None]
+        cond = model.first_frame_latents(frames.to(device), T)
+    else:
+        frame = torch.from_numpy(first_frame.astype(np.float32) / 127.5 - 1.0).permute(2, 0, 1)[None, :, None]
+        cond1 = model.first_frame_latents(frame.to(device), T)
+        cond = {k: v.expand(K, *v.shape[1:]) for k, v in cond1.items()}
     text = model.encode_prompt([prompt or ""]).expand(K, -1, -1)
     control = control.to(device)
     shape = (K, *model.preset.latent_shape(T, H, W))

@@ -474,7 +474,8 @@ class ContactFlowWorldModel:
         """Imagine the clip that follows ``first_frame`` under ``contact_flow``.
 
         Args:
-            first_frame: (H, W, 3) uint8 image; (H, W) must fit the patch grid.
+            first_frame: (H, W, 3) uint8 image; (H, W) must fit the patch grid; or (K, H, W, 3),
+                one first frame per candidate (e.g. chained clips of K candidates in one call).
             contact_flow: a ContactFlow (rasterized at (H, W) through its camera, or ``camera``), a
                 list of K ContactFlows (K candidates for one scene), or a control video as an array
                 (T, 7, H, W) / (K, T, 7, H, W) float32.
@@ -505,16 +506,25 @@ class ContactFlowWorldModel:
         """
         check_decode_mode(decode)
         first = np.asarray(first_frame)
-        if first.ndim != 3 or first.shape[2] != 3:
-            raise ValidationError("first_frame", "an (H, W, 3) image", f"shape {first.shape}")
-        H, W = first.shape[:2]
+        per_candidate = first.ndim == 4
+        if not (first.ndim in (3, 4) and first.shape[-1] == 3):
+            raise ValidationError("first_frame", "an (H, W, 3) image or (K, H, W, 3) images (one per candidate)",
+                                  f"shape {first.shape}")
+        H, W = first.shape[-3:-1]
         batched = isinstance(contact_flow, (list, tuple)) or (
             isinstance(contact_flow, (np.ndarray, torch.Tensor)) and np.ndim(contact_flow) == 5)
         control = control_video(contact_flow, H, W, camera=camera, splat_radius=splat_radius)
         check_clip_size(self.preset, control.shape[2], H, W, "imagine")
+        if per_candidate and len(first) != control.shape[0]:
+            raise ValidationError("first_frame", f"{control.shape[0]} first frames (one per candidate)",
+                                  f"{len(first)}")
         x = sample_latents(self, first, control, prompt, steps, guidance, seed, control_scale)
         if return_latents:
             return x
+        if per_candidate:
+            if decode == "direct":
+                return self.render(x, first[0], decode)
+            return np.concatenate([self.render(x[k:k + 1], first[k], decode) for k in range(len(first))])
         frames = self.render(x, first, decode)
         return frames if batched else frames[0]
 

@@ -1,10 +1,12 @@
 """Judges decide from an imagined rollout whether the task is solved.
 
-Two VLM adapters (an OpenAI-compatible chat endpoint, Gemini through ``google-genai``) share one
-prompt and one answer parser; both need credentials and a network, neither is ever used in tests
-against a real service (their transport is injectable). The built-in ``ColorTrackJudge`` runs
-here: it is *not* a VLM, it tracks the target object by its first-frame colour and checks where
-it ends up.
+Two VLM adapters (an OpenAI-compatible ``/chat/completions`` endpoint, Gemini's REST
+``generateContent``) share one prompt (with the paper's "without unwanted consequences" rule) and
+one answer parser; both speak HTTP through ``urllib`` and are tested against a loopback server
+that speaks their API (never a real service). API keys come only from environment variables, are
+sent in a header (never in the URL; a base URL carrying credentials is refused) and never
+printed. The built-in ``ColorTrackJudge`` runs here: it is *not* a VLM, it tracks the target
+object from its first-frame appearance and checks where it ends up.
 """
 
 from __future__ import annotations
@@ -14,20 +16,14 @@ import io
 import json
 import os
 import re
-import tempfile
-import urllib.error
-import urllib.request
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 import numpy as np
-from PIL import Image
-from scipy import ndimage
 
-from contactflow.core.errors import ContactFlowError, ValidationError, require
+from contactflow.core.errors import ContactFlowError, ValidationError
 from contactflow.core.validate import check_array
-from contactflow.core.video import write_video
 
 
 @dataclass
@@ -40,6 +36,7 @@ class Verdict:
         reason: short human-readable justification.
         finish_step: frame index at which the task is judged complete, or None.
         raw: the raw model answer(s), for auditing.
+        masks: (T, H, W) bool, the object as the judge saw it in each frame (built-in judges).
     """
 
     success: bool
@@ -47,6 +44,7 @@ class Verdict:
     reason: str = ""
     finish_step: int | None = None
     raw: str | None = None
+    masks: np.ndarray | None = None
 
 
 @dataclass
@@ -75,8 +73,10 @@ JUDGE_PROMPT = """You are a strict judge of robot manipulation videos.
 Task instruction: "{instruction}"
 You see {n} frames sampled uniformly from a {duration:.1f} s video, in temporal order.
 Decide whether the task is fully accomplished by the last frame.
-Rules: an object hovering above a container is NOT in or on it; if a condition cannot be
-verified from the frames, answer failure; judge only what is visible.
+Rules: the task succeeds only if it is completed without unwanted consequences (for example
+knocking over or dropping objects): the target is grasped and placed on the designated region
+within the video. An object hovering above a container is NOT in or on it; if a condition
+cannot be verified from the frames, answer failure; judge only what is visible.
 Answer with JSON only: {{"success": 0 or 1, "finish_step": <index of the first frame where the
 task is complete, or -1>, "reason": "<one sentence>"}}"""
 
@@ -112,9 +112,49 @@ def parse_verdict(text: str, frame_indices: np.ndarray | None = None) -> Verdict
 
 
 def _jpeg_data_url(frame: np.ndarray) -> str:
+    from PIL import Image
+
     buf = io.BytesIO()
     Image.fromarray(frame).save(buf, format="JPEG", quality=90)
     return "data:image/jpeg;base64," + base64.b64encode(buf.getvalue()).decode()
+
+
+def check_base_url(base_url: str, field: str = "base_url") -> str:
+    """A judge endpoint's base URL: http(s), with no credentials in it (user:password@ or a key
+    / token query parameter); keys travel in headers, from environment variables."""
+    from urllib.parse import parse_qs, urlsplit
+
+    u = urlsplit(str(base_url))
+    if u.scheme not in ("http", "https") or not u.hostname:
+        raise ValidationError(field, "an http(s) URL with a host", repr(_redact(base_url)))
+    if u.username or u.password or any(k.lower() in ("key", "api_key", "apikey", "token", "access_token")
+                                       for k in parse_qs(u.query)):
+        raise ValidationError(field, "a URL without credentials (keys come from the environment, sent in a "
+                                     "header)", "a URL with credentials in it")
+    return str(base_url).rstrip("/")
+
+
+def _redact(url: str) -> str:
+    return re.sub(r"//[^/@]*@", "//***@", re.sub(r"(key|token)=[^&]*", r"\1=***", str(url)))
+
+
+def http_json_transport(timeout_s: float) -> Callable[[str, dict, dict], dict]:
+    """``f(url, headers, payload) -> response dict`` over urllib (errors name the URL, never a header)."""
+    import urllib.error
+    import urllib.request
+
+    def post(url: str, headers: dict, payload: dict) -> dict:
+        req = urllib.request.Request(url, data=json.dumps(payload).encode(), headers=headers, method="POST")
+        try:
+            with urllib.request.urlopen(req, timeout=timeout_s) as resp:
+                return json.loads(resp.read().decode())
+        except urllib.error.HTTPError as exc:
+            raise ContactFlowError(f"judge endpoint {_redact(url)} answered HTTP {exc.code}") from None
+        except (urllib.error.URLError, TimeoutError, json.JSONDecodeError) as exc:
+            raise ContactFlowError(f"judge endpoint {_redact(url)} unreachable or not JSON: "
+                                   f"{type(exc).__name__}") from None
+
+    return post
 
 
 def _majority(verdicts: list[Verdict]) -> Verdict:
@@ -143,17 +183,9 @@ class OpenAICompatibleJudge:
     def __init__(self, model: str, base_url: str, api_key_env: str = "OPENAI_API_KEY", num_frames: int = 10,
                  votes: int = 1, temperature: float = 0.0, timeout_s: float = 120.0,
                  transport: Callable[[str, dict, dict], dict] | None = None):
-        self.model, self.base_url, self.api_key_env = model, base_url.rstrip("/"), api_key_env
+        self.model, self.base_url, self.api_key_env = model, check_base_url(base_url), api_key_env
         self.num_frames, self.votes, self.temperature, self.timeout_s = num_frames, votes, temperature, timeout_s
-        self.transport = transport or self._urllib_transport
-
-    def _urllib_transport(self, url: str, headers: dict, payload: dict) -> dict:
-        req = urllib.request.Request(url, data=json.dumps(payload).encode(), headers=headers, method="POST")
-        try:
-            with urllib.request.urlopen(req, timeout=self.timeout_s) as resp:
-                return json.loads(resp.read().decode())
-        except (urllib.error.URLError, TimeoutError) as exc:
-            raise ContactFlowError(f"judge endpoint {url} unreachable: {exc}") from exc
+        self.transport = transport or http_json_transport(timeout_s)
 
     def _ask(self, frames: np.ndarray, instruction: str, duration: float) -> str:
         content = [{"type": "text", "text": JUDGE_PROMPT.format(instruction=instruction, n=len(frames),
@@ -185,49 +217,67 @@ class OpenAICompatibleJudge:
 
 
 class GeminiJudge:
-    """Gemini through ``google-genai``: the whole clip as an inline mp4 at its real fps.
+    """Gemini through its REST API (``POST {base_url}/v1beta/models/{model}:generateContent``):
+    the whole clip as an inline mp4 at its real fps, JSON answer requested.
 
-    Gemini samples video at 1 fps unless told otherwise, so ``video_metadata.fps`` is set to the
-    clip's rate (a 6 s clip would otherwise be judged from 6 frames).
+    Gemini samples video at 1 fps unless told otherwise, so ``videoMetadata.fps`` is set to the
+    clip's rate (a 4 s clip would otherwise be judged from 4 frames). The key goes in the
+    ``x-goog-api-key`` header, read from ``$api_key_env``.
 
     Args:
         model: e.g. ``"gemini-2.5-pro"``.
-        api_key_env: environment variable with the API key.
-        client: an existing ``google.genai.Client`` (injectable for tests).
+        base_url: the API root (default Google's).
+        api_key_env: environment variable with the API key (required unless the server is local).
+        votes: answers per video; the majority decides.
+        transport: ``f(url, headers, payload) -> response dict``; defaults to urllib.
     """
 
     name = "gemini"
 
-    def __init__(self, model: str = "gemini-2.5-pro", api_key_env: str = "GEMINI_API_KEY", votes: int = 1,
-                 client=None):
-        self.model, self.api_key_env, self.votes, self._client = model, api_key_env, votes, client
+    def __init__(self, model: str = "gemini-2.5-pro", base_url: str = "https://generativelanguage.googleapis.com",
+                 api_key_env: str = "GEMINI_API_KEY", votes: int = 1, temperature: float = 0.0,
+                 timeout_s: float = 300.0, transport: Callable[[str, dict, dict], dict] | None = None):
+        self.model, self.base_url, self.api_key_env = model, check_base_url(base_url), api_key_env
+        self.votes, self.temperature = votes, temperature
+        self.transport = transport or http_json_transport(timeout_s)
 
-    def _get_client(self):
-        if self._client is None:
-            genai = require("google.genai", "vlm", "the Gemini judge")
-            key = os.environ.get(self.api_key_env)
-            if not key:
-                raise ContactFlowError(f"the Gemini judge needs an API key in ${self.api_key_env}")
-            self._client = genai.Client(api_key=key)
-        return self._client
+    def _ask(self, mp4: bytes, prompt: str, fps: float) -> str:
+        headers = {"Content-Type": "application/json"}
+        key = os.environ.get(self.api_key_env)
+        if key:
+            headers["x-goog-api-key"] = key
+        elif "googleapis.com" in self.base_url:
+            raise ContactFlowError(f"the Gemini judge needs an API key in ${self.api_key_env}")
+        payload = {"contents": [{"role": "user", "parts": [
+            {"inlineData": {"mimeType": "video/mp4", "data": base64.b64encode(mp4).decode()},
+             "videoMetadata": {"fps": float(fps)}},
+            {"text": prompt}]}],
+            "generationConfig": {"temperature": self.temperature, "responseMimeType": "application/json"}}
+        resp = self.transport(f"{self.base_url}/v1beta/models/{self.model}:generateContent", headers, payload)
+        try:
+            return "".join(p.get("text", "") for p in resp["candidates"][0]["content"]["parts"])
+        except (KeyError, IndexError, TypeError) as exc:
+            raise ContactFlowError(f"unexpected response from {self.base_url}: {str(resp)[:200]}") from exc
 
     def judge(self, video, instruction, fps, context=None) -> Verdict:
-        from google.genai import types  # imported after _get_client checked availability
-
-        client = self._get_client()
         video = check_array("video", video, (None, None, None, 3))
         mp4 = _encode_mp4(video, fps)
         prompt = JUDGE_PROMPT.format(instruction=instruction, n=len(video), duration=len(video) / fps)
-        part = types.Part(inline_data=types.Blob(data=mp4, mime_type="video/mp4"),
-                          video_metadata=types.VideoMetadata(fps=fps))
         verdicts = []
         for _ in range(self.votes):
-            resp = client.models.generate_content(model=self.model, contents=[part, prompt])
-            verdicts.append(parse_verdict(resp.text))
+            text = self._ask(mp4, prompt, fps)
+            try:
+                verdicts.append(parse_verdict(text))
+            except ContactFlowError:  # re-prompt once on a malformed answer
+                verdicts.append(parse_verdict(self._ask(mp4, prompt, fps)))
         return _majority(verdicts)
 
 
 def _encode_mp4(video: np.ndarray, fps: float) -> bytes:
+    import tempfile
+
+    from contactflow.core.video import write_video
+
     with tempfile.TemporaryDirectory() as d:
         path = os.path.join(d, "clip.mp4")
         write_video(path, video, fps)
@@ -238,29 +288,55 @@ def _encode_mp4(video: np.ndarray, fps: float) -> bytes:
 # ---------------------------------------------------------------------------- built-in judge
 @dataclass
 class ColorTrackJudge:
-    """Geometric built-in judge (not a VLM): track the target object by colour, check where it ends.
+    """Geometric built-in judge (not a VLM): track the target object, check where it ends.
 
-    The object's reference colour is the median first-frame colour under ``context.object_mask``.
-    In each frame, the object is the set of pixels within ``color_tolerance`` (Euclidean, 0-255
-    RGB) of that colour, restricted to the largest blob. The rollout succeeds when, over the last
-    ``final_frames`` frames, at least ``inside_fraction`` of the object's pixels lie inside
-    ``context.target_mask`` and the object is visible (at least ``min_pixels``).
+    Tracking (``tracker``): ``"object_track"`` is the validated evaluation tracker
+    (``contactflow.metrics.object_track``: the object's first-frame appearance against the
+    background, largest component, "not found" when too small); ``"color"`` is the older rule
+    (pixels within ``color_tolerance`` of the median first-frame colour, largest blob);
+    ``"auto"`` takes ``object_track`` when it is installed. The rollout succeeds when, over the
+    last ``final_frames`` frames, at least ``inside_fraction`` of the object's pixels lie inside
+    ``context.target_mask`` and the object is visible (at least ``min_pixels``); a frame where
+    the object is not found scores 0 (never replaced).
 
     Attributes:
-        color_tolerance: RGB distance accepted as "the object's colour".
+        color_tolerance: RGB distance accepted as "the object's colour" (``"color"`` tracker).
         final_frames: frames at the end of the clip that are checked.
         inside_fraction: fraction of object pixels that must be inside the target region.
         min_pixels: fewer object pixels than this counts as "object not visible" (failure).
+        tracker: ``"auto"``, ``"object_track"`` or ``"color"``.
     """
 
     color_tolerance: float = 40.0
     final_frames: int = 3
     inside_fraction: float = 0.6
     min_pixels: int = 4
+    tracker: str = "auto"
     name: str = "color-track"
 
+    def __post_init__(self):
+        if self.tracker not in ("auto", "object_track", "color"):
+            raise ValidationError("ColorTrackJudge.tracker", "'auto', 'object_track' or 'color'", repr(self.tracker))
+
+    @property
+    def tracker_used(self) -> str:
+        if self.tracker != "auto":
+            return self.tracker
+        import importlib.util
+
+        return "object_track" if importlib.util.find_spec("contactflow.metrics.object_track") else "color"
+
     def locate(self, video: np.ndarray, object_mask: np.ndarray) -> list[np.ndarray]:
-        """Per-frame (H, W) bool masks of the tracked object."""
+        """Per-frame (H, W) bool masks of the tracked object (empty where not found)."""
+        if self.tracker_used == "object_track":
+            import importlib
+
+            ot = importlib.import_module("contactflow.metrics.object_track")
+            track = ot.track_object(video, ot.appearance_from_frame(video[0], object_mask),
+                                    min_pixels=self.min_pixels)
+            return [np.asarray(m, bool) for m in track.mask]
+        from scipy import ndimage
+
         ref = np.median(video[0][object_mask].reshape(-1, 3).astype(np.float32), axis=0)
         masks = []
         for frame in video:
@@ -290,4 +366,5 @@ class ColorTrackJudge:
                             for m in masks]
         finish = next((t for t in range(len(masks)) if all(inside_per_frame[t:])), None)
         success = score >= self.inside_fraction
-        return Verdict(success, score, f"{score:.0%} of the object inside the target region at the end", finish)
+        return Verdict(success, score, f"{score:.0%} of the object inside the target region at the end "
+                                       f"({self.tracker_used} tracker)", finish, None, np.stack(masks))

@@ -74,17 +74,25 @@ class VerifyConfig:
         max_rounds: rounds of proposals before giving up without acting.
         min_confidence: a verdict must be a success with at least this confidence to be accepted.
         seed: base seed (round r uses ``seed + r`` for proposals and imagination).
+        shuffle: present the proposals to the world model and the judge in a random order
+            (seeded by ``seed + r``), so that nothing downstream can depend on the policy's order.
+        tie_break: ``"random"`` (seeded) or ``"first"`` among accepted candidates of equal
+            confidence.
     """
 
     num_candidates: int = 4
     max_rounds: int = 1
     min_confidence: float = 0.5
     seed: int = 0
+    shuffle: bool = True
+    tie_break: str = "random"
 
     def __post_init__(self):
         if self.num_candidates < 1 or self.max_rounds < 1:
             raise ValidationError("VerifyConfig", "num_candidates >= 1 and max_rounds >= 1",
                                   f"{self.num_candidates}, {self.max_rounds}")
+        if self.tie_break not in ("random", "first"):
+            raise ValidationError("VerifyConfig.tie_break", "'random' or 'first'", repr(self.tie_break))
 
 
 @dataclass
@@ -94,10 +102,11 @@ class Candidate:
     flow: ContactFlow
     imagined: np.ndarray
     verdict: Verdict
+    min_confidence: float = 0.0
 
     @property
     def accepted(self) -> bool:
-        return self.verdict.success
+        return bool(self.verdict.success and self.verdict.confidence >= self.min_confidence)
 
 
 @dataclass
@@ -114,7 +123,8 @@ class VerifyOutcome:
             "executed": self.execution is not None,
             "execution_success": None if self.execution is None else self.execution.success,
             "verdicts": [{"round": c.round, "success": c.verdict.success, "confidence": c.verdict.confidence,
-                          "reason": c.verdict.reason} for c in self.candidates],
+                          "accepted": c.accepted, "reason": c.verdict.reason, "finish_step": c.verdict.finish_step}
+                         for c in self.candidates],
         }
 
 
@@ -132,22 +142,37 @@ def propose_imagine_verify_act(
     candidates: list[Candidate] = []
     for rnd in range(config.max_rounds):
         rng = np.random.default_rng(config.seed + rnd)
-        trajectories = policy.propose(observation, config.num_candidates, rng)
+        trajectories = list(policy.propose(observation, config.num_candidates, rng))
         if not trajectories:
             continue
+        if config.shuffle:
+            trajectories = [trajectories[i] for i in rng.permutation(len(trajectories))]
         flows = [anticipate(t) for t in trajectories]
+        # all K candidates of the scene in one batched call
         videos = world_model.imagine_batch(observation.first_frame, flows, observation.instruction,
                                            config.seed + rnd)
+        if len(videos) != len(flows):
+            raise ValidationError("world_model.imagine_batch", f"{len(flows)} videos", f"{len(videos)}")
         for traj, flow, video in zip(trajectories, flows, videos):
             verdict = judge.judge(video, observation.instruction, observation.fps, observation.judge_context)
-            candidates.append(Candidate(rnd, traj, flow, video, verdict))
-        accepted = [i for i, c in enumerate(candidates)
-                    if c.round == rnd and c.verdict.success and c.verdict.confidence >= config.min_confidence]
+            candidates.append(Candidate(rnd, traj, flow, video, verdict, config.min_confidence))
+        accepted = [i for i, c in enumerate(candidates) if c.round == rnd and c.accepted]
         if accepted:
-            chosen = max(accepted, key=lambda i: candidates[i].verdict.confidence)
+            chosen = choose_best(accepted, [c.verdict.confidence for c in candidates], config.tie_break, rng)
             execution = executor.execute(candidates[chosen].trajectory) if executor is not None else None
             return VerifyOutcome(candidates, chosen, execution)
     return VerifyOutcome(candidates, None, None)
+
+
+def choose_best(accepted: Sequence[int], confidences: Sequence[float], tie_break: str = "random",
+                rng: np.random.Generator | None = None) -> int:
+    """The accepted index with the highest confidence; ties broken at random (``rng``) or by order."""
+    best = max(confidences[i] for i in accepted)
+    tied = [i for i in accepted if confidences[i] >= best - 1e-12]
+    if tie_break == "first" or len(tied) == 1:
+        return tied[0]
+    rng = rng if rng is not None else np.random.default_rng()
+    return int(tied[int(rng.integers(len(tied)))])
 
 
 def verifier_confusion(predicted: Sequence[bool], actual: Sequence[bool]) -> dict:

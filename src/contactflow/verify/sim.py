@@ -1,42 +1,54 @@
 """The propose-imagine-verify-act loop on the built-in simulator, and its measurement.
 
-- ``SimPlanPolicy`` proposes the simulator's scripted plans for one scene under different grasp
-  strategies (a clean grasp, an offset grasp that misses, a weak grasp that drops the object, a
-  path that knocks it over): trajectories whose outcome the policy does not know.
-- ``SimExecutor`` acts: the simulator executes a proposed plan (``simulate_episode`` runs exactly
-  the plan ``planned_trajectory`` returned, same scene and draws) and reports the real outcome.
-- ``sim_scene_observation`` gives what the loop may see before acting: the first frame, the
-  object and tray masks, the first-frame object model.
-- ``ModelImaginer`` imagines rollouts with a ContactFlowWorldModel, chaining clips of the
-  model's length (the last imagined frame starts the next clip) to cover a whole plan.
-- ``measure_verifier`` executes *every* candidate too (which a real robot would not), so the
-  judge's accept/reject can be compared with what really happens (``verifier_confusion``).
+- ``SimPlanPolicy`` proposes the simulator's scripted plans for one scene: the clean grasp, an
+  offset grasp that misses, a weak grasp that drops the object, a path that knocks it over
+  (``STRATEGIES``), plus *perturbed clean plans* (the clean plan with its grasp point and place
+  point moved by random offsets, which may or may not still succeed). The policy does not know
+  any outcome.
+- ``SimExecutor`` acts: the simulator executes exactly a proposed plan (``simulate_episode`` with
+  the plan's strategy and offsets, same scene and draws) and reports the real outcome; executions
+  are cached, so a plan is simulated once however often it is asked for.
+- ``sim_scene_observation`` gives what the loop may see before acting: the first frame with its
+  depth, the object and tray masks (from the simulator's segmentation: ``oracle`` masks), the
+  object recovered by ``contactflow.extract.object_pose`` and, labelled as an upper bound, the
+  simulator's mesh at its first-frame pose.
+- ``ModelImaginer`` imagines whole plans with a ContactFlowWorldModel, chaining clips of the
+  model's length; each clip of all K candidates is one batched ``imagine`` call.
+- ``SimulatorImaginer``: the simulator as the world model (the executed video): the upper bound.
+- ``measure_verifier`` runs the loop with the learned model and with the simulator bound on each
+  scene and executes *every* candidate too (which a real robot would not), so the judge's
+  accept/reject can be compared with what really happens; ``summarize`` and
+  ``policy_evaluation`` turn the per-candidate records into the figures with scene-bootstrap CIs.
 """
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
-from contactflow.backends import OracleDetector3D
+from contactflow.core.errors import ValidationError
 from contactflow.core.flow import ContactFlow
-from contactflow.data.embodiments import get_embodiment
-from contactflow.extract.anticipate import anticipate_contact_flow
-from contactflow.sim.runner import planned_trajectory, simulate_episode
-from contactflow.verify.judges import ColorTrackJudge, JudgeContext
-from contactflow.verify.loop import (
-    ExecutionResult,
-    Observation,
-    VerifyConfig,
-    propose_imagine_verify_act,
-    verifier_confusion,
-)
+from contactflow.verify.judges import JudgeContext
+from contactflow.verify.loop import ExecutionResult, Observation, VerifyConfig, propose_imagine_verify_act
+from contactflow.verify.stats import bootstrap_ci, pearson, spearman
 from contactflow.verify.types import PlannedTrajectory
 
 STRATEGIES = ("none", "missed_grasp", "dropped", "knocked_over")
 """Grasp strategies proposed per scene; ``none`` is the clean scripted grasp."""
+
+PERTURBED = "perturbed"
+"""Kind of the perturbed clean plans."""
+
+GRASP_OFFSET_RANGE = (0.035, 0.012, 0.0)
+"""Uniform half-ranges of a perturbed plan's grasp offset (along the object's long side, along the
+closing direction, up), meters: up to 3.5 cm sideways reaches past a 5 cm cube's edge."""
+
+PLACE_OFFSET_RANGE = 0.10
+"""Uniform half-range of a perturbed plan's place offset in x and y, meters (the tray's inner
+half-size is about 0.11 m at the demo's scale, so the larger offsets land on or over its rim)."""
 
 
 @dataclass
@@ -46,12 +58,33 @@ class SimScene:
     config: object
     seed: int
     observation: Observation
-    object_points_world: np.ndarray
     camera: object
+    depth: np.ndarray
+    object_mask: np.ndarray
+    object_surface_world: np.ndarray | None
+
+    def recovered_object(self):
+        """The object recovered from the first frame by ``extract.object_pose`` (cached)."""
+        if not hasattr(self, "_recovered"):
+            from contactflow.extract.anticipate import recover_object
+
+            self._recovered = recover_object(self.observation.first_frame, self.depth, self.object_mask, self.camera)
+        return self._recovered
+
+    def oracle_object(self):
+        """The simulator's mesh at its first-frame pose: the upper bound of anticipation."""
+        from contactflow.extract.anticipate import object_from_surface
+
+        if self.object_surface_world is None:
+            raise ValidationError("scene.object_surface_world", "the simulator's object mesh", "None")
+        return object_from_surface(self.object_surface_world, self.camera)
 
 
 def sim_scene_observation(config, seed: int, samples: int = 4000) -> SimScene:
-    """Render the first frame of scene ``seed`` and recover what acting needs from it."""
+    """Render the first frame of scene ``seed`` and what acting needs from it."""
+    from contactflow.backends import OracleDetector3D
+    from contactflow.sim.runner import simulate_episode
+
     first = simulate_episode(replace(config, num_frames=2, force_failure_mode="none"), seed)
     stream = first.camera_stream()
     name = next(iter(first.objects))
@@ -61,112 +94,369 @@ def sim_scene_observation(config, seed: int, samples: int = 4000) -> SimScene:
     surface = OracleDetector3D(first).surface_of(name, 0, samples)
     obs = Observation(stream.rgb[0], first.language, first.fps, JudgeContext(object_mask, tray_mask),
                       {"episode_id": first.episode_id})
-    return SimScene(config, seed, obs, surface, stream.camera)
+    return SimScene(config, seed, obs, stream.camera, np.asarray(stream.depth[0], np.float32), object_mask, surface)
+
+
+def candidate_key(md: dict) -> tuple:
+    return (int(md["seed"]), md["strategy"], tuple(md.get("grasp_offset", (0.0, 0.0, 0.0))),
+            tuple(md.get("place_offset", (0.0, 0.0))))
 
 
 class SimPlanPolicy:
-    """Proposes the scripted plans of one scene under the strategies in ``STRATEGIES``."""
+    """Proposes the scripted plans of one scene: the strategies in ``strategies`` first, then
+    perturbed clean plans (offsets drawn from the loop's generator) up to ``num``."""
 
     name = "sim-scripted-strategies"
 
     def __init__(self, config, seed: int, strategies: tuple[str, ...] = STRATEGIES):
         self.config, self.seed, self.strategies = config, seed, strategies
 
+    def plan(self, md: dict) -> PlannedTrajectory:
+        from contactflow.sim.runner import planned_trajectory
+
+        plan = planned_trajectory(plan_config(self.config, md), self.seed)
+        return PlannedTrajectory(plan["T_world_tcp"], plan["gripper"], plan["fps"], self.config.embodiment, md)
+
     def propose(self, observation, num, rng) -> list[PlannedTrajectory]:
+        rng = rng if rng is not None else np.random.default_rng(self.seed)
         out = []
         for i in range(num):
-            mode = self.strategies[i % len(self.strategies)]
-            plan = planned_trajectory(replace(self.config, force_failure_mode=mode), self.seed)
-            out.append(PlannedTrajectory(plan["T_world_tcp"], plan["gripper"], plan["fps"], self.config.embodiment,
-                                         {"seed": self.seed, "strategy": mode}))
+            if i < len(self.strategies):
+                md = {"seed": self.seed, "strategy": self.strategies[i], "kind": self.strategies[i]}
+            else:
+                g = rng.uniform(-1, 1, 3) * np.asarray(GRASP_OFFSET_RANGE)
+                pl = rng.uniform(-1, 1, 2) * PLACE_OFFSET_RANGE
+                md = {"seed": self.seed, "strategy": "none", "kind": PERTURBED,
+                      "grasp_offset": [round(float(v), 4) for v in g], "place_offset": [round(float(v), 4) for v in pl]}
+            out.append(self.plan(md))
         return out
 
 
+def plan_config(config, md: dict):
+    """The SimConfig that executes the plan described by ``md``."""
+    return replace(config, force_failure_mode=md["strategy"],
+                   grasp_offset=tuple(float(v) for v in md.get("grasp_offset", (0.0, 0.0, 0.0))),
+                   place_offset=tuple(float(v) for v in md.get("place_offset", (0.0, 0.0))))
+
+
 class SimExecutor:
-    """Executes a plan proposed by ``SimPlanPolicy`` in the simulator."""
+    """Executes a plan proposed by ``SimPlanPolicy`` in the simulator (cached per plan)."""
 
     def __init__(self, config):
         self.config = config
+        self.episodes: dict = {}
+
+    def episode(self, trajectory: PlannedTrajectory):
+        from contactflow.sim.runner import simulate_episode
+
+        key = candidate_key(trajectory.metadata)
+        if key not in self.episodes:
+            self.episodes[key] = simulate_episode(plan_config(self.config, trajectory.metadata), key[0])
+        return self.episodes[key]
 
     def execute(self, trajectory: PlannedTrajectory) -> ExecutionResult:
-        md = trajectory.metadata
-        ep = simulate_episode(replace(self.config, force_failure_mode=md["strategy"]), int(md["seed"]))
+        ep = self.episode(trajectory)
         return ExecutionResult(bool(ep.success), ep.camera_stream().rgb.read_all(), {"outcome": ep.metadata["outcome"]})
 
 
-def sim_anticipator(scene: SimScene):
-    """trajectory -> anticipated contact flow, from the scene's first-frame object model."""
+def sim_anticipator(scene: SimScene, source: str = "recovered"):
+    """trajectory -> anticipated contact flow (extraction geometry), from the object recovered by
+    ``extract.object_pose`` (``source="recovered"``) or the simulator's mesh (``"oracle"``, an
+    upper bound)."""
+    from contactflow.data.embodiments import get_embodiment
+    from contactflow.extract.anticipate import anticipate_contact_flow
+
+    if source not in ("recovered", "oracle"):
+        raise ValidationError("anticipation source", "'recovered' or 'oracle'", repr(source))
+
+    cache = scene.__dict__.setdefault("_flows", {})
+
     def anticipate(traj: PlannedTrajectory) -> ContactFlow:
-        flow = anticipate_contact_flow(traj.ee_poses, traj.gripper, get_embodiment(traj.embodiment), scene.camera,
-                                       scene.object_points_world, traj.fps)
-        return replace(flow, metadata={**flow.metadata, "plan": dict(traj.metadata)})
+        key = (source, candidate_key(traj.metadata))
+        if key not in cache:  # the model loop and the simulator bound anticipate the same plans
+            obj = scene.recovered_object() if source == "recovered" else scene.oracle_object()
+            flow = anticipate_contact_flow(traj.ee_poses, traj.gripper, get_embodiment(traj.embodiment), scene.camera,
+                                           obj, traj.fps)
+            cache[key] = replace(flow, metadata={**flow.metadata, "plan": dict(traj.metadata)})
+        return cache[key]
 
     return anticipate
 
 
 class ModelImaginer:
-    """Imagine whole plans with a world model trained on clips of ``clip_frames`` frames."""
+    """Imagine whole plans with a world model trained on clips of ``clip_frames`` frames.
 
-    def __init__(self, model, clip_frames: int = 17, steps: int = 20):
-        self.model, self.clip_frames, self.steps = model, clip_frames, steps
+    Clips are chained (the last imagined frame of each candidate starts its next clip); every
+    clip of all K candidates is ONE batched ``model.imagine`` call (``calls`` counts them)."""
+
+    def __init__(self, model, clip_frames: int = 17, steps: int = 20, decode: str = "direct", guidance: float = 1.0):
+        self.model, self.clip_frames, self.steps, self.decode, self.guidance = model, clip_frames, steps, decode, guidance
+        self.calls = 0
 
     def imagine_batch(self, first_frame, flows, prompt, seed) -> list[np.ndarray]:
         T = flows[0].num_frames
         n = self.clip_frames
-        videos = [[first_frame] for _ in flows]
-        starts = list(range(0, max(T - n, 0) + 1, n - 1))
-        for start in starts:
+        videos = [[np.asarray(first_frame)] for _ in flows]
+        for start in range(0, max(T - n, 0) + 1, n - 1):
             clips = [f.crop(start, n) for f in flows]
-            firsts = [v[-1] for v in videos]
-            for k, (clip, frame0) in enumerate(zip(clips, firsts)):
-                # candidates share the first frame only in the first clip; later clips start from
-                # each candidate's own imagined frame
-                video = self.model.imagine(frame0, clip, steps=self.steps, seed=seed + start)
-                videos[k].extend(video[1:])
+            firsts = first_frame if start == 0 else np.stack([v[-1] for v in videos])
+            out = self.model.imagine(firsts, clips, steps=self.steps, seed=seed + start, decode=self.decode,
+                                     guidance=self.guidance)
+            self.calls += 1
+            for k in range(len(flows)):
+                videos[k].extend(out[k][1:])
         return [np.stack(v) for v in videos]
 
 
 class SimulatorImaginer:
-    """The simulator itself as the "world model": it executes the plan behind each anticipated
-    flow (``flow.metadata["plan"]``) and returns the real video. Not a learned model: it is the
-    upper bound a perfect world model would reach, and it checks the judge on real rollouts."""
+    """The simulator itself as the "world model": the executed video of the plan behind each
+    anticipated flow (``flow.metadata["plan"]``). Not a learned model: the upper bound a perfect
+    world model would reach, which also checks the judge on real rollouts."""
 
-    def __init__(self, config):
-        self.executor = SimExecutor(config)
+    def __init__(self, executor: SimExecutor, policy: SimPlanPolicy):
+        self.executor, self.policy = executor, policy
+        self.calls = 0
 
     def imagine_batch(self, first_frame, flows, prompt, seed) -> list[np.ndarray]:
+        self.calls += 1
         out = []
         for f in flows:
             md = f.metadata["plan"]
-            traj = PlannedTrajectory(np.repeat(np.eye(4)[None], 2, 0), np.zeros(2), 1.0,
-                                     self.executor.config.embodiment, md)
+            traj = PlannedTrajectory(np.repeat(np.eye(4)[None], 2, 0), np.zeros(2), 1.0, self.executor.config.embodiment,
+                                     md)
             out.append(self.executor.execute(traj).video)
         return out
 
 
-def measure_verifier(model, config, seeds, judge=None, steps: int = 20, clip_frames: int = 17,
-                     progress: bool = True) -> dict:
-    """Run the loop on each scene, and execute every candidate to score the judge against reality.
+def _save_candidate(folder: Path, c, real_video: np.ndarray | None) -> str:
+    folder.mkdir(parents=True, exist_ok=True)
+    arrays = {"imagined": np.asarray(c.imagined, np.uint8)}
+    if c.verdict.masks is not None:
+        arrays["judge_masks"] = np.asarray(c.verdict.masks, bool)
+    if real_video is not None:
+        arrays["executed"] = np.asarray(real_video, np.uint8)
+    np.savez_compressed(folder / "candidate.npz", **arrays)
+    (folder / "verdict.json").write_text(json.dumps({
+        "success": bool(c.verdict.success), "confidence": float(c.verdict.confidence), "accepted": c.accepted,
+        "reason": c.verdict.reason, "finish_step": c.verdict.finish_step, "raw": c.verdict.raw,
+        "plan": c.trajectory.metadata}, indent=2))
+    return str(folder / "candidate.npz")
 
-    ``model`` is a ContactFlowWorldModel, or ``"simulator"`` for the :class:`SimulatorImaginer`
-    upper bound.
+
+def measure_verifier(model, config, seeds, judge=None, steps: int = 20, clip_frames: int = 17,
+                     num_candidates: int = 6, rounds: int = 1, threshold: float = 0.5, decode: str = "direct",
+                     guidance: float = 1.0, simulator_bound: bool = True, oracle_anticipation: bool = True,
+                     save_dir: str | Path | None = None, progress: bool = True, time_limit_s: float | None = None) -> dict:
+    """Run the loop on each scene with ``model`` (a ContactFlowWorldModel, or None for the
+    simulator bound alone) and with the simulator as the world model, execute every candidate,
+    and return per-candidate records plus :func:`summarize` and :func:`policy_evaluation`.
+
+    Candidate order is shuffled per scene (seeded by the scene) and ties are broken at random;
+    the learned model and the simulator bound see the same candidates in the same order.
     """
+    import time
+
+    from tqdm import tqdm
+
+    from contactflow.extract.score import score_flow
+    from contactflow.verify.judges import ColorTrackJudge
+
     judge = judge or ColorTrackJudge()
-    imaginer = SimulatorImaginer(config) if model == "simulator" else ModelImaginer(model, clip_frames, steps)
-    executor = SimExecutor(config)
-    predicted, actual, scenes = [], [], []
-    for seed in tqdm(list(seeds), desc="verify scenes", disable=not progress):
+    t0 = time.perf_counter()
+    records, scenes, imagine_calls = [], [], []
+    save = Path(save_dir) if save_dir else None
+    for seed in tqdm(list(seeds), desc=f"verify {config.embodiment}", disable=not progress):
+        if time_limit_s is not None and time.perf_counter() - t0 > time_limit_s:
+            break
         scene = sim_scene_observation(config, seed)
-        outcome = propose_imagine_verify_act(scene.observation, SimPlanPolicy(config, seed), sim_anticipator(scene),
-                                             imaginer, judge, executor,
-                                             VerifyConfig(num_candidates=len(STRATEGIES), seed=seed))
-        real = [executor.execute(c.trajectory).success for c in outcome.candidates]
-        predicted += [c.accepted for c in outcome.candidates]
-        actual += real
-        scenes.append({"seed": int(seed), **outcome.summary(),
-                       "strategies": [c.trajectory.metadata["strategy"] for c in outcome.candidates],
-                       "real_success": real})
-    return {"scenes": scenes, "confusion": verifier_confusion(predicted, actual),
-            "executed_success_rate": float(np.mean([s["execution_success"] for s in scenes if s["executed"]]))
-            if any(s["executed"] for s in scenes) else None,
-            "acted_fraction": float(np.mean([s["executed"] for s in scenes])), "judge": judge.name}
+        policy, executor = SimPlanPolicy(config, seed), SimExecutor(config)
+        vcfg = VerifyConfig(num_candidates=num_candidates, max_rounds=rounds, min_confidence=threshold, seed=int(seed))
+        loops = {}
+        if model is not None:
+            imaginer = ModelImaginer(model, clip_frames, steps, decode, guidance)
+            loops["model"] = propose_imagine_verify_act(scene.observation, policy, sim_anticipator(scene), imaginer,
+                                                        judge, executor, vcfg)
+            imagine_calls.append(imaginer.calls)
+        if simulator_bound:
+            loops["simulator"] = propose_imagine_verify_act(scene.observation, policy, sim_anticipator(scene),
+                                                            SimulatorImaginer(executor, policy), judge, executor, vcfg)
+        ref = next(iter(loops.values()))
+        scene_rec = {"seed": int(seed), **{f"{k}_loop": v.summary() for k, v in loops.items()}}
+        oracle_ant = sim_anticipator(scene, "oracle") if oracle_anticipation and scene.object_surface_world is not None \
+            else None
+        for i, c in enumerate(ref.candidates):
+            ep = executor.episode(c.trajectory)
+            md = c.trajectory.metadata
+            gt = ep.ground_truth["contact_patch"]
+            rec = {"seed": int(seed), "embodiment": config.embodiment, "position": i, "round": c.round,
+                   "kind": md["kind"], "strategy": md["strategy"], "grasp_offset": md.get("grasp_offset"),
+                   "place_offset": md.get("place_offset"), "real_success": bool(ep.success),
+                   "real_outcome": ep.metadata["outcome"],
+                   "anticipation_recovered": _f1(score_flow(c.flow, gt))}
+            if oracle_ant is not None:
+                rec["anticipation_oracle_mesh"] = _f1(score_flow(oracle_ant(c.trajectory), gt))
+            for name, out in loops.items():
+                cc = out.candidates[i]
+                assert candidate_key(cc.trajectory.metadata) == candidate_key(md)
+                rec[name] = {"success": bool(cc.verdict.success), "confidence": float(cc.verdict.confidence),
+                             "accepted": cc.accepted, "chosen": out.chosen == i, "reason": cc.verdict.reason}
+                if save is not None:
+                    rec[name]["saved"] = _save_candidate(
+                        save / config.embodiment / f"scene_{seed}" / f"{name}_{i}_{md['kind']}", cc,
+                        ep.camera_stream().rgb.read_all() if name == "model" or model is None else None)
+            records.append(rec)
+        scenes.append(scene_rec)
+    return {"embodiment": config.embodiment, "judge": judge.name,
+            "judge_tracker": getattr(judge, "tracker_used", None), "num_candidates": num_candidates,
+            "rounds": rounds, "threshold": threshold, "decode": decode, "steps": steps, "clip_frames": clip_frames,
+            "imagine_calls_per_scene": sorted(set(imagine_calls)), "seconds": round(time.perf_counter() - t0, 1),
+            "scenes": scenes, "candidates": records, "summary": summarize(records),
+            "policy_evaluation": policy_evaluation(records)}
+
+
+def _f1(s: dict) -> dict:
+    return {k: s.get(k) for k in ("f1_at_1cm", "f1_at_5mm", "onset_frame_error", "release_frame_error",
+                                  "gt_contact_frames", "pred_contact_frames")}
+
+
+def _by_scene(records: list[dict]) -> list[list[dict]]:
+    groups: dict = {}
+    for r in records:
+        groups.setdefault(r["seed"], []).append(r)
+    return list(groups.values())
+
+
+def _pooled(fn):
+    def stat(groups):
+        return fn([r for g in groups for r in g])
+    return stat
+
+
+def _precision(recs, wm):
+    acc = [r for r in recs if r[wm]["accepted"]]
+    return float(np.mean([r["real_success"] for r in acc])) if acc else None
+
+
+def _recall(recs, wm):
+    pos = [r for r in recs if r["real_success"]]
+    return float(np.mean([r[wm]["accepted"] for r in pos])) if pos else None
+
+
+def _accuracy(recs, wm):
+    return float(np.mean([r[wm]["accepted"] == r["real_success"] for r in recs])) if recs else None
+
+
+def _executed(groups, wm):
+    """Success rate of the loop's executed plans over the scenes where it acted."""
+    vals = [r["real_success"] for g in groups for r in g if r[wm]["chosen"]]
+    return float(np.mean(vals)) if vals else None
+
+
+def summarize(records: list[dict], n_bootstrap: int = 2000) -> dict:
+    """Judge precision/recall/accuracy per world model, the loop's executed success and acted
+    fraction, and the baselines (base rate, reject-all, random pick), each with a 95% CI from a
+    scene bootstrap."""
+    groups = _by_scene(records)
+    if not groups:
+        return {"scenes": 0}
+    base = bootstrap_ci(groups, _pooled(lambda rs: float(np.mean([r["real_success"] for r in rs]))), n_bootstrap)
+    random_pick = bootstrap_ci(groups, lambda gs: float(np.mean([np.mean([r["real_success"] for r in g])
+                                                                 for g in gs])), n_bootstrap)
+    out = {"scenes": len(groups), "candidates": len(records), "base_success_rate": base,
+           "baselines": {
+               "reject_all": {"precision": None, "recall": 0.0, "acted_fraction": 0.0,
+                              "accuracy": None if base["value"] is None else 1 - base["value"],
+                              "note": "never acts: precision undefined, recall 0, accuracy = 1 - base rate"},
+               "random_pick": {"executed_success": random_pick, "acted_fraction": 1.0,
+                               "note": "executes one candidate per scene picked uniformly at random"}},
+           "by_kind": {}}
+    for kind in sorted({r["kind"] for r in records}):
+        rs = [r for r in records if r["kind"] == kind]
+        out["by_kind"][kind] = {"n": len(rs), "real_success_rate": float(np.mean([r["real_success"] for r in rs]))}
+    for wm in ("model", "simulator"):
+        if wm not in records[0]:
+            continue
+        tp = sum(r[wm]["accepted"] and r["real_success"] for r in records)
+        fp = sum(r[wm]["accepted"] and not r["real_success"] for r in records)
+        fn = sum(not r[wm]["accepted"] and r["real_success"] for r in records)
+        tn = len(records) - tp - fp - fn
+        ex = bootstrap_ci(groups, lambda gs, wm=wm: _executed(gs, wm), n_bootstrap)
+        acted = float(np.mean([any(r[wm]["chosen"] for r in g) for g in groups]))
+        out[wm] = {"tp": tp, "fp": fp, "tn": tn, "fn": fn,
+                   "precision": bootstrap_ci(groups, _pooled(lambda rs, wm=wm: _precision(rs, wm)), n_bootstrap),
+                   "recall": bootstrap_ci(groups, _pooled(lambda rs, wm=wm: _recall(rs, wm)), n_bootstrap),
+                   "accuracy": bootstrap_ci(groups, _pooled(lambda rs, wm=wm: _accuracy(rs, wm)), n_bootstrap),
+                   "executed_success": ex, "acted_fraction": acted,
+                   "executed_over_base": None if ex["value"] is None or not base["value"]
+                   else ex["value"] / base["value"],
+                   "by_kind_accept_rate": {k: float(np.mean([r[wm]["accepted"] for r in records if r["kind"] == k]))
+                                           for k in out["by_kind"]}}
+    for src in ("anticipation_recovered", "anticipation_oracle_mesh"):
+        vals = [r[src]["f1_at_1cm"] for r in records if src in r and r[src]["gt_contact_frames"]]
+        if vals:
+            out[src] = {"f1_at_1cm_mean": bootstrap_ci(
+                groups, _pooled(lambda rs, src=src: float(np.mean(
+                    [r[src]["f1_at_1cm"] for r in rs if src in r and r[src]["gt_contact_frames"]]))
+                    if any(src in r and r[src]["gt_contact_frames"] for r in rs) else None), n_bootstrap),
+                "candidates_with_contact": len(vals),
+                "f1_at_5mm_mean": float(np.mean([r[src]["f1_at_5mm"] for r in records
+                                                 if src in r and r[src]["gt_contact_frames"]]))}
+    return out
+
+
+POLICIES = {
+    "scripted": {"none": 1.0},
+    "mostly_clean": {"none": 0.7, PERTURBED: 0.3},
+    "perturbed": {PERTURBED: 1.0},
+    "half_failing": {"none": 0.5, "missed_grasp": 0.25, "dropped": 0.25},
+    "sloppy": {"none": 0.25, "dropped": 0.25, "knocked_over": 0.25, PERTURBED: 0.25},
+    "clumsy": {"none": 0.1, "dropped": 0.45, "knocked_over": 0.45},
+    "failing": {"missed_grasp": 0.5, "knocked_over": 0.5},
+}
+"""Policies as mixtures of the candidate kinds (weights sum to 1): their true success rates
+differ because the kinds' do."""
+
+
+def policy_evaluation(records: list[dict], policies: dict | None = None, n_bootstrap: int = 2000) -> dict:
+    """The world model as a policy evaluator (WorldArena / WorldEval style): for each policy (a
+    mixture over candidate kinds) its success rate judged on imagined rollouts and in the
+    simulator, and the Pearson / Spearman correlation across policies, with scene-bootstrap CIs;
+    the same with the simulator as the world model (upper bound)."""
+    policies = policies or POLICIES
+    groups = _by_scene(records)
+    if not groups:
+        return {"policies": {}}
+
+    def rates(gs, field):
+        rs = [r for g in gs for r in g]
+        out = {}
+        for name, mix in policies.items():
+            tot, ok = 0.0, True
+            for kind, w in mix.items():
+                vals = [(r["real_success"] if field == "real" else r[field]["accepted"]) for r in rs if r["kind"] == kind]
+                if not vals:
+                    ok = False
+                    break
+                tot += w * float(np.mean(vals))
+            out[name] = tot if ok else None
+        return out
+
+    real = rates(groups, "real")
+    usable = [p for p in policies if real[p] is not None]
+    res = {"policies": {p: {"mixture": policies[p], "real_success": real[p]} for p in usable}}
+    for wm in ("model", "simulator"):
+        if wm not in records[0]:
+            continue
+        judged = rates(groups, wm)
+        for p in usable:
+            res["policies"][p][f"judged_{wm}"] = judged[p]
+
+        def corr(gs, fn, wm=wm):
+            r, j = rates(gs, "real"), rates(gs, wm)
+            ps = [p for p in usable if r[p] is not None and j[p] is not None]
+            return fn([r[p] for p in ps], [j[p] for p in ps])
+
+        res[wm] = {"pearson": bootstrap_ci(groups, lambda gs: corr(gs, pearson), n_bootstrap),
+                   "spearman": bootstrap_ci(groups, lambda gs: corr(gs, spearman), n_bootstrap),
+                   "mean_abs_error": float(np.mean([abs(judged[p] - real[p]) for p in usable]))}
+    return res
