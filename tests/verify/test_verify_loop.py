@@ -144,7 +144,8 @@ def test_loop_executes_only_a_verified_candidate():
     outcome = propose_imagine_verify_act(observation(), EndColumnPolicy([10, 36, 20, 38]), anticipate, imaginer,
                                          ColorTrackJudge(), executor, VerifyConfig(num_candidates=4))
     assert imaginer.calls == 1  # all candidates imagined in one batch
-    assert [c.accepted for c in outcome.candidates] == [False, True, False, True]
+    accepted = {c.trajectory.metadata["end_col"] for c in outcome.candidates if c.accepted}
+    assert accepted == {36, 38}
     assert executor.executed in ([36], [38]) and outcome.execution.success
     assert outcome.summary()["accepted"] == 2
 
@@ -168,3 +169,70 @@ def test_verifier_confusion_counts_and_rates():
 def test_planned_trajectory_validates_gripper_range():
     with pytest.raises(ValidationError, match="trajectory.gripper"):
         PlannedTrajectory(np.repeat(np.eye(4)[None], 3, 0), np.array([0, 2, 0]), 8.0, "panda")
+
+
+def test_candidates_are_shuffled_per_scene_seed():
+    cols = [10, 12, 14, 16, 18, 20]
+    orders = {}
+    for seed in range(6):
+        out = propose_imagine_verify_act(observation(), EndColumnPolicy(cols), anticipate, SquareImaginer(),
+                                         ColorTrackJudge(), None, VerifyConfig(num_candidates=6, seed=seed))
+        orders[seed] = [c.trajectory.metadata["end_col"] for c in out.candidates]
+        assert sorted(orders[seed]) == cols
+    again = propose_imagine_verify_act(observation(), EndColumnPolicy(cols), anticipate, SquareImaginer(),
+                                       ColorTrackJudge(), None, VerifyConfig(num_candidates=6, seed=3))
+    assert [c.trajectory.metadata["end_col"] for c in again.candidates] == orders[3]  # seeded
+    assert len({tuple(o) for o in orders.values()}) > 3  # the order changes with the scene
+    plain = propose_imagine_verify_act(observation(), EndColumnPolicy(cols), anticipate, SquareImaginer(),
+                                       ColorTrackJudge(), None, VerifyConfig(num_candidates=6, shuffle=False))
+    assert [c.trajectory.metadata["end_col"] for c in plain.candidates] == cols
+
+
+def test_ties_are_broken_at_random_not_by_order():
+    from contactflow.verify.loop import choose_best
+
+    conf = [0.9, 0.5, 0.9, 0.9]
+    picks = {choose_best([0, 1, 2, 3], conf, "random", np.random.default_rng(s)) for s in range(40)}
+    assert picks == {0, 2, 3}
+    assert choose_best([0, 1, 2, 3], conf, "first") == 0
+    assert choose_best([1, 3], [0.1, 0.6, 0.9, 0.7], "random", np.random.default_rng(0)) == 3
+    # the loop executes each of two equally good candidates in some scene
+    class TwinPolicy:
+        name = "twins"
+
+        def propose(self, observation, num, rng):
+            return [PlannedTrajectory(np.repeat(np.eye(4)[None], 5, 0), np.zeros(5), 8.0, "panda",
+                                      {"end_col": 38, "id": i}) for i in range(2)]
+
+    executed = set()
+    for seed in range(12):
+        out = propose_imagine_verify_act(observation(), TwinPolicy(), anticipate, SquareImaginer(), ColorTrackJudge(),
+                                         None, VerifyConfig(num_candidates=2, seed=seed, shuffle=False))
+        executed.add(out.candidates[out.chosen].trajectory.metadata["id"])
+    assert executed == {0, 1}
+
+
+def test_threshold_rejects_low_confidence_successes():
+    out = propose_imagine_verify_act(observation(), EndColumnPolicy([36]), anticipate, SquareImaginer(),
+                                     ColorTrackJudge(), None, VerifyConfig(num_candidates=1, min_confidence=1.01))
+    assert out.candidates[0].verdict.success and not out.candidates[0].accepted and out.chosen is None
+
+
+def test_model_imaginer_imagines_all_candidates_in_one_batched_call_per_clip():
+    from contactflow.verify.sim import ModelImaginer
+
+    class FakeModel:
+        def __init__(self):
+            self.calls = []
+
+        def imagine(self, first, clips, steps, seed, decode, guidance):
+            self.calls.append((np.asarray(first).shape, len(clips), clips[0].num_frames))
+            K, n = len(clips), clips[0].num_frames
+            return np.stack([np.full((n, H, W, 3), 10 * (k + 1), np.uint8) for k in range(K)])
+
+    m = FakeModel()
+    flows = [ContactFlow.empty(17, 8.0) for _ in range(5)]
+    videos = ModelImaginer(m, clip_frames=9, steps=2).imagine_batch(np.zeros((H, W, 3), np.uint8), flows, "", 0)
+    assert [c[1] for c in m.calls] == [5, 5]  # two clips, each one call with all K = 5
+    assert m.calls[0][0] == (H, W, 3) and m.calls[1][0] == (5, H, W, 3)  # later clips: each candidate's own frame
+    assert len(videos) == 5 and videos[0].shape == (17, H, W, 3) and videos[3][-1, 0, 0, 0] == 40

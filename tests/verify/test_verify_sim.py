@@ -36,8 +36,22 @@ def test_anticipated_flow_of_the_clean_plan_has_contact_while_grasping(config):
 
 @pytest.mark.slow
 def test_simulator_as_world_model_accepts_the_clean_grasp(config):
-    result = measure_verifier("simulator", config, [3], progress=False)
-    scene = result["scenes"][0]
-    assert scene["strategies"][0] == "none" and scene["real_success"][0]
-    assert scene["verdicts"][0]["success"]
-    assert result["confusion"]["tp"] >= 1 and scene["executed"]
+    result = measure_verifier("simulator", config, [3], num_candidates=4, oracle_anticipation=False, progress=False)
+    clean = next(r for r in result["candidates"] if r["kind"] == "none")
+    assert clean["real_success"] and clean["simulator"]["accepted"]
+    assert result["summary"]["simulator"]["tp"] >= 1 and result["summary"]["simulator"]["acted_fraction"] == 1.0
+    assert sorted(r["kind"] for r in result["candidates"]) == sorted(["none", "missed_grasp", "dropped",
+                                                                      "knocked_over"])
+
+
+def test_perturbed_plans_are_what_the_simulator_executes(config):
+    from contactflow.verify.sim import SimExecutor
+
+    scene = sim_scene_observation(config, 3)
+    plans = SimPlanPolicy(config, 3).propose(scene.observation, 6, np.random.default_rng(1))
+    assert [p.metadata["kind"] for p in plans[4:]] == ["perturbed", "perturbed"]
+    p = plans[4]
+    ep = SimExecutor(config).episode(p)
+    np.testing.assert_allclose(p.gripper, ep.metadata["gripper_command"])
+    assert ep.metadata["plan"].get("perturbed_place_offset") == p.metadata["place_offset"]
+    assert not np.allclose(p.ee_poses[-1, :3, 3], plans[0].ee_poses[-1, :3, 3])  # placed elsewhere

@@ -262,6 +262,7 @@ def measure_verifier(model, config, seeds, judge=None, steps: int = 20, clip_fra
     from contactflow.verify.judges import ColorTrackJudge
 
     judge = judge or ColorTrackJudge()
+    model = None if isinstance(model, str) and model == "simulator" else model
     t0 = time.perf_counter()
     records, scenes, imagine_calls = [], [], []
     save = Path(save_dir) if save_dir else None
