@@ -160,3 +160,16 @@ def test_render_modes_decodes_once_and_each_mode_is_its_definition(model, monkey
     assert np.array_equal(together["first_frame_composite"],
                           to_uint8(composite_with_first_frame(decoded, static, first)))
     assert not np.array_equal(together["direct"], together["first_frame_composite"])
+
+
+def test_per_candidate_first_frames_match_the_shared_frame_call(model):
+    """(K, H, W, 3) first frames (chained clips of K candidates in one call): with K copies of one
+    frame it is the shared-frame call; each candidate starts from its own frame."""
+    flows = [_flow(), _flow(0.05)]
+    shared = model.imagine(_frame(), flows, steps=2, seed=4)
+    stacked = model.imagine(np.stack([_frame(), _frame()]), flows, steps=2, seed=4)
+    assert np.abs(shared.astype(int) - stacked.astype(int)).max() <= 2  # batched VAE encoding: float rounding
+    mixed = model.imagine(np.stack([_frame(), _frame(9)]), flows, steps=2, seed=4, decode="first_frame_residual")
+    assert np.array_equal(mixed[0, 0], _frame()) and np.array_equal(mixed[1, 0], _frame(9))
+    with pytest.raises(ValidationError, match="first frames"):
+        model.imagine(np.stack([_frame()] * 3), flows, steps=1)

@@ -46,6 +46,8 @@ def register(subparsers) -> None:
                    help="print the world model as a policy evaluator (correlations across policies)")
     p.add_argument("--save", default=None, help="save per candidate the imagined video, judge masks, verdict here")
     p.add_argument("--time-limit", type=float, default=None, help="stop starting new scenes after this many seconds")
+    p.add_argument("--checkpoint", default=None,
+                   help="write the records so far here after every scene (one file per embodiment: NAME.EMB.json)")
     p.add_argument("--out", default=None, help="write the result as JSON here")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument("--no-progress", action="store_true")
@@ -102,7 +104,7 @@ def run(args) -> int:
             threshold=args.threshold, decode=args.decode, guidance=args.guidance,
             simulator_bound=not args.no_simulator_bound or model is None,
             oracle_anticipation=not args.no_oracle_anticipation, save_dir=args.save, progress=not args.no_progress,
-            time_limit_s=args.time_limit)
+            time_limit_s=args.time_limit, checkpoint=None if not args.checkpoint else f"{args.checkpoint}.{emb}.json")
         results[emb]["model_name"] = model_name
     out = {"command": "contactflow verify", "model": model_name, "seeds": [seeds[0], seeds[-1]], "embodiments": results}
     if args.out:

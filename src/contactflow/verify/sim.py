@@ -246,10 +246,13 @@ def _save_candidate(folder: Path, c, real_video: np.ndarray | None) -> str:
 def measure_verifier(model, config, seeds, judge=None, steps: int = 20, clip_frames: int = 17,
                      num_candidates: int = 6, rounds: int = 1, threshold: float = 0.5, decode: str = "direct",
                      guidance: float = 1.0, simulator_bound: bool = True, oracle_anticipation: bool = True,
-                     save_dir: str | Path | None = None, progress: bool = True, time_limit_s: float | None = None) -> dict:
+                     save_dir: str | Path | None = None, progress: bool = True, time_limit_s: float | None = None,
+                     checkpoint: str | Path | None = None) -> dict:
     """Run the loop on each scene with ``model`` (a ContactFlowWorldModel, or None for the
     simulator bound alone) and with the simulator as the world model, execute every candidate,
     and return per-candidate records plus :func:`summarize` and :func:`policy_evaluation`.
+    ``checkpoint``: the records so far are written there (JSON) after every scene, so a run that
+    is stopped keeps its scenes (:func:`result_from_records` turns them into the same result).
 
     Candidate order is shuffled per scene (seeded by the scene) and ties are broken at random;
     the learned model and the simulator bound see the same candidates in the same order.
@@ -307,12 +310,21 @@ def measure_verifier(model, config, seeds, judge=None, steps: int = 20, clip_fra
                         ep.camera_stream().rgb.read_all() if name == "model" or model is None else None)
             records.append(rec)
         scenes.append(scene_rec)
-    return {"embodiment": config.embodiment, "judge": judge.name,
-            "judge_tracker": getattr(judge, "tracker_used", None), "num_candidates": num_candidates,
-            "rounds": rounds, "threshold": threshold, "decode": decode, "steps": steps, "clip_frames": clip_frames,
-            "imagine_calls_per_scene": sorted(set(imagine_calls)), "seconds": round(time.perf_counter() - t0, 1),
-            "scenes": scenes, "candidates": records, "summary": summarize(records),
-            "policy_evaluation": policy_evaluation(records)}
+        meta = {"embodiment": config.embodiment, "judge": judge.name,
+                "judge_tracker": getattr(judge, "tracker_used", None), "num_candidates": num_candidates,
+                "rounds": rounds, "threshold": threshold, "decode": decode, "steps": steps, "clip_frames": clip_frames,
+                "imagine_calls_per_scene": sorted(set(imagine_calls)), "seconds": round(time.perf_counter() - t0, 1),
+                "scenes": scenes, "candidates": records}
+        if checkpoint is not None:
+            from contactflow.data.atomic import atomic_write_json
+
+            atomic_write_json(checkpoint, meta)
+    return result_from_records(meta)
+
+
+def result_from_records(meta: dict) -> dict:
+    """The measurement result (with ``summary`` and ``policy_evaluation``) from its records."""
+    return {**meta, "summary": summarize(meta["candidates"]), "policy_evaluation": policy_evaluation(meta["candidates"])}
 
 
 def _f1(s: dict) -> dict:
