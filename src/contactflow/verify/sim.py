@@ -316,7 +316,7 @@ def measure_verifier(model, config, seeds, judge=None, steps: int = 20, clip_fra
                 "imagine_calls_per_scene": sorted(set(imagine_calls)), "seconds": round(time.perf_counter() - t0, 1),
                 "scenes": scenes, "candidates": records}
         if checkpoint is not None:
-            from contactflow.data.atomic import atomic_write_json
+            from contactflow.core.atomic import atomic_write_json
 
             atomic_write_json(checkpoint, meta)
     return result_from_records(meta)
