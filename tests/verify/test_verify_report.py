@@ -17,9 +17,11 @@ def test_filmstrip_takes_first_middle_last_frames():
 def test_verify_section_shows_each_candidate(tmp_path):
     recs = []
     for seed in (1, 2):
-        for i, (kind, ok, acc) in enumerate((("none", True, True), ("dropped", False, True), ("perturbed", True, False))):
+        cands = (("none", True, True), ("dropped", False, True), ("perturbed", True, False))
+        for i, (kind, ok, acc) in enumerate(cands):
             path = tmp_path / f"c{seed}_{i}.npz"
-            np.savez_compressed(path, imagined=np.zeros((5, 8, 8, 3), np.uint8), executed=np.ones((5, 8, 8, 3), np.uint8))
+            np.savez_compressed(path, imagined=np.zeros((5, 8, 8, 3), np.uint8),
+                                executed=np.ones((5, 8, 8, 3), np.uint8))
             recs.append({"seed": seed, "position": i, "kind": kind, "strategy": "none", "grasp_offset": [0.01, 0, 0],
                          "place_offset": [0.05, 0], "real_success": ok, "anticipation_recovered": {
                              "f1_at_1cm": 0.5, "f1_at_5mm": 0.3, "gt_contact_frames": 3},

@@ -19,7 +19,8 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("verify", help=VERBS["verify"], description=__doc__)
     p.add_argument("--model", default="demo_contactflow",
                    help="world model: a checkpoint folder, a committed demo model name (default "
-                        "demo_contactflow), or 'simulator' (only the simulator as a perfect world model: the upper bound)")
+                        "demo_contactflow), or 'simulator' (only the simulator as a perfect world model: the "
+                        "upper bound)")
     p.add_argument("--scenes", type=int, default=3, help="held-out simulated scenes per embodiment (default 3)")
     p.add_argument("--seed", type=int, default=0, help="first scene seed offset")
     p.add_argument("--embodiment", default="panda", nargs="+", help="one or more embodiments (panda kuka_wsg50)")

@@ -329,9 +329,9 @@ def score_dataset(dataset: str, samples: int = 6000) -> dict:
         if surface is None:
             skipped.append(ep.episode_id)
             continue
+        cam = ep.camera_stream().camera
         flow = anticipate_contact_flow(ep.robot.ee_pose, ep.robot.gripper_state, get_embodiment(ep.robot.embodiment),
-                                       ep.camera_stream().camera, object_from_surface(surface, ep.camera_stream().camera),
-                                       ep.fps)
+                                       cam, object_from_surface(surface, cam), ep.fps)
         per.append(score_flow(flow, ep.ground_truth["contact_patch"]))
     return {"dataset": str(dataset), "scored": len(per), "skipped": skipped, "score": aggregate_scores(per)}
 

@@ -190,7 +190,8 @@ class ModelImaginer:
     clip of all K candidates is ONE batched ``model.imagine`` call (``calls`` counts them)."""
 
     def __init__(self, model, clip_frames: int = 17, steps: int = 20, decode: str = "direct", guidance: float = 1.0):
-        self.model, self.clip_frames, self.steps, self.decode, self.guidance = model, clip_frames, steps, decode, guidance
+        self.model, self.clip_frames, self.steps = model, clip_frames, steps
+        self.decode, self.guidance = decode, guidance
         self.calls = 0
 
     def imagine_batch(self, first_frame, flows, prompt, seed) -> list[np.ndarray]:
@@ -222,8 +223,8 @@ class SimulatorImaginer:
         out = []
         for f in flows:
             md = f.metadata["plan"]
-            traj = PlannedTrajectory(np.repeat(np.eye(4)[None], 2, 0), np.zeros(2), 1.0, self.executor.config.embodiment,
-                                     md)
+            traj = PlannedTrajectory(np.repeat(np.eye(4)[None], 2, 0), np.zeros(2), 1.0,
+                                     self.executor.config.embodiment, md)
             out.append(self.executor.execute(traj).video)
         return out
 
@@ -286,8 +287,8 @@ def measure_verifier(model, config, seeds, judge=None, steps: int = 20, clip_fra
                                                             SimulatorImaginer(executor, policy), judge, executor, vcfg)
         ref = next(iter(loops.values()))
         scene_rec = {"seed": int(seed), **{f"{k}_loop": v.summary() for k, v in loops.items()}}
-        oracle_ant = sim_anticipator(scene, "oracle") if oracle_anticipation and scene.object_surface_world is not None \
-            else None
+        with_oracle = oracle_anticipation and scene.object_surface_world is not None
+        oracle_ant = sim_anticipator(scene, "oracle") if with_oracle else None
         for i, c in enumerate(ref.candidates):
             ep = executor.episode(c.trajectory)
             md = c.trajectory.metadata
@@ -324,7 +325,8 @@ def measure_verifier(model, config, seeds, judge=None, steps: int = 20, clip_fra
 
 def result_from_records(meta: dict) -> dict:
     """The measurement result (with ``summary`` and ``policy_evaluation``) from its records."""
-    return {**meta, "summary": summarize(meta["candidates"]), "policy_evaluation": policy_evaluation(meta["candidates"])}
+    recs = meta["candidates"]
+    return {**meta, "summary": summarize(recs), "policy_evaluation": policy_evaluation(recs)}
 
 
 def _f1(s: dict) -> dict:
@@ -446,7 +448,8 @@ def policy_evaluation(records: list[dict], policies: dict | None = None, n_boots
         for name, mix in policies.items():
             tot, ok = 0.0, True
             for kind, w in mix.items():
-                vals = [(r["real_success"] if field == "real" else r[field]["accepted"]) for r in rs if r["kind"] == kind]
+                vals = [(r["real_success"] if field == "real" else r[field]["accepted"])
+                        for r in rs if r["kind"] == kind]
                 if not vals:
                     ok = False
                     break
