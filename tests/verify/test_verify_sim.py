@@ -55,3 +55,17 @@ def test_perturbed_plans_are_what_the_simulator_executes(config):
     np.testing.assert_allclose(p.gripper, ep.metadata["gripper_command"])
     assert ep.metadata["plan"].get("perturbed_place_offset") == p.metadata["place_offset"]
     assert not np.allclose(p.ee_poses[-1, :3, 3], plans[0].ee_poses[-1, :3, 3])  # placed elsewhere
+
+
+def test_rejudging_saved_videos_replays_the_same_loop(config, tmp_path):
+    from contactflow.verify.judges import ColorTrackJudge
+    from contactflow.verify.sim import rejudge_saved
+
+    res = measure_verifier("simulator", config, [3], num_candidates=5, oracle_anticipation=False, progress=False,
+                           save_dir=tmp_path, judge=ColorTrackJudge(tracker="color"))
+    same = rejudge_saved(res, config, ColorTrackJudge(tracker="color"), progress=False)
+    for a, b in zip(res["candidates"], same["candidates"]):
+        assert a["simulator"] == b["simulator"]
+    strict = rejudge_saved(res, config, ColorTrackJudge(tracker="color", inside_fraction=1.01), progress=False)
+    assert not any(r["simulator"]["accepted"] for r in strict["candidates"])
+    assert strict["summary"]["simulator"]["acted_fraction"] == 0.0

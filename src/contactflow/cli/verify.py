@@ -49,6 +49,11 @@ def register(subparsers) -> None:
     p.add_argument("--time-limit", type=float, default=None, help="stop starting new scenes after this many seconds")
     p.add_argument("--checkpoint", default=None,
                    help="write the records so far here after every scene (one file per embodiment: NAME.EMB.json)")
+    p.add_argument("--rejudge", default=None, nargs="+",
+                   help="re-judge saved runs (their --out or --checkpoint JSON, run with --save) with --judge instead "
+                        "of simulating and imagining again")
+    p.add_argument("--judge-tracker", default="auto", choices=("auto", "object_track", "color"),
+                   help="how the color judge finds the object (auto: the validated object tracker when installed)")
     p.add_argument("--out", default=None, help="write the result as JSON here")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument("--no-progress", action="store_true")
@@ -61,7 +66,7 @@ def make_judge(args):
     from contactflow.verify.judges import ColorTrackJudge, GeminiJudge, OpenAICompatibleJudge
 
     if args.judge == "color":
-        return ColorTrackJudge()
+        return ColorTrackJudge(tracker=getattr(args, "judge_tracker", "auto"))
     if args.judge == "openai":
         return OpenAICompatibleJudge(args.judge_model or "gpt-4o",
                                      args.judge_base_url or os.environ.get("OPENAI_BASE_URL", "https://api.openai.com/v1"),
@@ -87,6 +92,8 @@ def run(args) -> int:
     from contactflow.demo.scenes import demo_sim_config
     from contactflow.verify.sim import measure_verifier
 
+    if args.rejudge:
+        return _rejudge(args)
     model = None
     model_name = args.model
     if args.model != "simulator":
@@ -115,6 +122,41 @@ def run(args) -> int:
     if args.json:
         print(json.dumps(out, indent=2))
         return 0
+    _print(results, model_name, args.policy_eval)
+    return 0
+
+
+def _rejudge(args) -> int:
+    from dataclasses import replace
+
+    from contactflow.demo.scenes import demo_sim_config
+    from contactflow.verify.sim import rejudge_saved
+
+    judge = make_judge(args)
+    results, model_name = {}, None
+    for path in args.rejudge:
+        data = json.loads(open(path).read())
+        per = data["embodiments"] if "embodiments" in data else {data["embodiment"]: data}
+        model_name = data.get("model", model_name)
+        for emb, meta in per.items():
+            results[emb] = rejudge_saved(meta, replace(demo_sim_config(), embodiment=emb), judge,
+                                         progress=not args.no_progress)
+            results[emb]["model_name"] = meta.get("model_name", model_name)
+            model_name = results[emb]["model_name"] or model_name
+    out = {"command": "contactflow verify --rejudge", "model": model_name, "sources": list(args.rejudge),
+           "embodiments": results}
+    if args.out:
+        from contactflow.core.atomic import atomic_write_json
+
+        atomic_write_json(args.out, out)
+    if args.json:
+        print(json.dumps(out, indent=2))
+        return 0
+    _print(results, model_name, args.policy_eval)
+    return 0
+
+
+def _print(results: dict, model_name: str, policy_eval: bool) -> None:
     for emb, r in results.items():
         s = r["summary"]
         print(f"== {emb}: {s['scenes']} scenes x {r['num_candidates']} candidates, judge {r['judge']} "
@@ -124,14 +166,14 @@ def run(args) -> int:
         for wm in ("model", "simulator"):
             if wm in s:
                 m = s[wm]
-                label = model_name if wm == "model" else "simulator (upper bound)"
+                label = (model_name or "learned model") if wm == "model" else "simulator (upper bound)"
                 print(f"{label:>28}: precision {_fmt(m['precision'])}, recall {_fmt(m['recall'])}, accuracy "
                       f"{_fmt(m['accuracy'])}; acted {m['acted_fraction']:.0%}, executed success "
                       f"{_fmt(m['executed_success'])}")
         for src in ("anticipation_recovered", "anticipation_oracle_mesh"):
             if src in s:
                 print(f"{src}: F1@1cm vs executed ground truth {_fmt(s[src]['f1_at_1cm_mean'])}")
-        if args.policy_eval:
+        if policy_eval:
             pe = r["policy_evaluation"]
             for p, v in pe["policies"].items():
                 print(f"  policy {p:>13}: real {v['real_success']:.2f}" +
@@ -140,4 +182,3 @@ def run(args) -> int:
             for wm in ("model", "simulator"):
                 if wm in pe:
                     print(f"  {wm}: Pearson {_fmt(pe[wm]['pearson'])}, Spearman {_fmt(pe[wm]['spearman'])}")
-    return 0

@@ -476,3 +476,53 @@ def policy_evaluation(records: list[dict], policies: dict | None = None, n_boots
                    "spearman": bootstrap_ci(groups, lambda gs: corr(gs, spearman), n_bootstrap),
                    "mean_abs_error": float(np.mean([abs(judged[p] - real[p]) for p in usable]))}
     return res
+
+
+class ReplayImaginer:
+    """Returns the videos a previous run saved for each plan (``{candidate_key: video}``): re-judging
+    a measurement with another judge replays the same loop (same order, same tie-break draws)
+    without simulating or imagining again."""
+
+    def __init__(self, videos: dict):
+        self.videos = videos
+
+    def imagine_batch(self, first_frame, flows, prompt, seed) -> list[np.ndarray]:
+        return [self.videos[candidate_key(f.metadata["plan"])] for f in flows]
+
+
+def rejudge_saved(meta: dict, config, judge, progress: bool = True) -> dict:
+    """Re-judge a measurement's saved videos (``measure_verifier(..., save_dir=...)`` records or
+    checkpoint) with ``judge``: the loop is replayed per scene with :class:`ReplayImaginer`, so
+    only the verdicts, acceptances and choices change; real outcomes and anticipation scores are
+    kept. Returns the new result (with ``summary`` and ``policy_evaluation``)."""
+    from tqdm import tqdm
+
+    records = [dict(r) for r in meta["candidates"]]
+    wms = [wm for wm in ("model", "simulator") if wm in records[0]]
+    by_seed: dict = {}
+    for r in records:
+        by_seed.setdefault(r["seed"], []).append(r)
+    for seed, recs in tqdm(by_seed.items(), desc=f"rejudge {config.embodiment}", disable=not progress):
+        scene = sim_scene_observation(config, seed)
+        vcfg = VerifyConfig(num_candidates=meta["num_candidates"], max_rounds=meta["rounds"],
+                            min_confidence=meta["threshold"], seed=int(seed))
+        for wm in wms:
+            videos = {}
+            for r in recs:
+                md = {"seed": seed, "strategy": r["strategy"], "kind": r["kind"]}
+                if r["kind"] == PERTURBED:
+                    md.update(grasp_offset=r["grasp_offset"], place_offset=r["place_offset"])
+                videos[candidate_key(md)] = np.load(r[wm]["saved"])["imagined"]
+
+            def anticipate(traj):
+                return ContactFlow.empty(traj.num_frames, traj.fps, metadata={"plan": dict(traj.metadata)})
+
+            out = propose_imagine_verify_act(scene.observation, SimPlanPolicy(config, seed), anticipate,
+                                             ReplayImaginer(videos), judge, None, vcfg)
+            for i, (r, c) in enumerate(zip(recs, out.candidates)):
+                assert candidate_key(c.trajectory.metadata)[1] == r["strategy"]
+                r[wm] = {**r[wm], "success": bool(c.verdict.success), "confidence": float(c.verdict.confidence),
+                         "accepted": c.accepted, "chosen": out.chosen == i, "reason": c.verdict.reason}
+    return result_from_records({**{k: v for k, v in meta.items() if k not in ("summary", "policy_evaluation")},
+                                "candidates": records, "judge": judge.name,
+                                "judge_tracker": getattr(judge, "tracker_used", None), "rejudged": True})
