@@ -57,6 +57,7 @@ def test_perturbed_plans_are_what_the_simulator_executes(config):
     assert not np.allclose(p.ee_poses[-1, :3, 3], plans[0].ee_poses[-1, :3, 3])  # placed elsewhere
 
 
+@pytest.mark.slow
 def test_rejudging_saved_videos_replays_the_same_loop(config, tmp_path):
     from contactflow.verify.judges import ColorTrackJudge
     from contactflow.verify.sim import rejudge_saved
