@@ -56,6 +56,7 @@ def register(subparsers) -> None:
                    help="how the color judge finds the object (auto: the validated object tracker when installed)")
     p.add_argument("--out", default=None, help="write the result as JSON here")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--markdown", action="store_true", help="print the figures as markdown tables")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=run)
 
@@ -122,7 +123,7 @@ def run(args) -> int:
     if args.json:
         print(json.dumps(out, indent=2))
         return 0
-    _print(results, model_name, args.policy_eval)
+    _print(results, model_name, args.policy_eval, args.markdown)
     return 0
 
 
@@ -152,11 +153,16 @@ def _rejudge(args) -> int:
     if args.json:
         print(json.dumps(out, indent=2))
         return 0
-    _print(results, model_name, args.policy_eval)
+    _print(results, model_name, args.policy_eval, args.markdown)
     return 0
 
 
-def _print(results: dict, model_name: str, policy_eval: bool) -> None:
+def _print(results: dict, model_name: str, policy_eval: bool, markdown: bool = False) -> None:
+    if markdown:
+        from contactflow.verify.report import markdown_tables
+
+        print(markdown_tables({"model": model_name, "embodiments": results}))
+        return
     for emb, r in results.items():
         s = r["summary"]
         print(f"== {emb}: {s['scenes']} scenes x {r['num_candidates']} candidates, judge {r['judge']} "

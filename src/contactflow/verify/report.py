@@ -116,3 +116,51 @@ def verify_section_html(results: dict, assets: str | Path, rel: str = "assets", 
             parts.append(f"<h4>scene {seed}</h4><table><tr><th class='l'>candidate</th><th class='l'>filmstrips</th>"
                          f"<th class='l'>verdict</th><th class='l'>outcome</th></tr>{''.join(rows)}</table>")
     return "\n".join(parts)
+
+
+def markdown_tables(results: dict) -> str:
+    """The verifier figures (per embodiment) and the policy-evaluation correlations as markdown,
+    from a ``contactflow verify`` result (``{"embodiments": {...}}``)."""
+    per_emb = results["embodiments"] if "embodiments" in results else {results["embodiment"]: results}
+    label = results.get("model") or "learned model"
+    lines = ["| embodiment | verifier | precision | recall | accuracy | executed success | acted | scenes x K |",
+             "|---|---|---|---|---|---|---|---|"]
+    for emb, r in per_emb.items():
+        s = r["summary"]
+        nk = f"{s['scenes']} x {r.get('num_candidates', '?')}"
+        lines.append(f"| {emb} | base rate (propose blindly) | | | | {_fmt(s['base_success_rate'])} | 100% | {nk} |")
+        lines.append(f"| {emb} | random pick | | | | {_fmt(s['baselines']['random_pick']['executed_success'])} | 100% "
+                     f"| {nk} |")
+        acc = s["baselines"]["reject_all"]["accuracy"]
+        lines.append(f"| {emb} | reject all | undefined | 0 | {acc:.2f} | (never acts) | 0% | {nk} |")
+        for wm, name in (("model", label), ("simulator", "simulator as world model (upper bound)")):
+            if wm in s:
+                m = s[wm]
+                lines.append(f"| {emb} | {name} | {_fmt(m['precision'])} | {_fmt(m['recall'])} | "
+                             f"{_fmt(m['accuracy'])} | {_fmt(m['executed_success'])} | {m['acted_fraction']:.0%} "
+                             f"| {nk} |")
+    lines += ["", "| embodiment | anticipation object | F1@1cm vs executed ground truth | candidates with contact |",
+              "|---|---|---|---|"]
+    for emb, r in per_emb.items():
+        for src, name in (("anticipation_recovered", "recovered (object_pose, partial cloud)"),
+                          ("anticipation_oracle_mesh", "simulator mesh (upper bound)")):
+            if src in r["summary"]:
+                a = r["summary"][src]
+                lines.append(f"| {emb} | {name} | {_fmt(a['f1_at_1cm_mean'])} | {a['candidates_with_contact']} |")
+    lines += ["", "| embodiment | world model | Pearson | Spearman | mean abs error of the success rate |",
+              "|---|---|---|---|---|"]
+    for emb, r in per_emb.items():
+        pe = r["policy_evaluation"]
+        for wm, name in (("model", label), ("simulator", "simulator (upper bound)")):
+            if wm in pe:
+                lines.append(f"| {emb} | {name} | {_fmt(pe[wm]['pearson'])} | {_fmt(pe[wm]['spearman'])} | "
+                             f"{pe[wm]['mean_abs_error']:.2f} |")
+    lines += ["", "| embodiment | policy | real success | " + " | ".join(
+        f"judged ({label if w == 'model' else 'simulator'})" for w in ("model", "simulator")) + " |",
+        "|---|---|---|---|---|"]
+    for emb, r in per_emb.items():
+        for p, v in r["policy_evaluation"]["policies"].items():
+            cells = [f"{v[f'judged_{w}']:.2f}" if v.get(f"judged_{w}") is not None else ""
+                     for w in ("model", "simulator")]
+            lines.append(f"| {emb} | {p} | {v['real_success']:.2f} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
