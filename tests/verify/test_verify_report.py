@@ -33,3 +33,17 @@ def test_verify_section_shows_each_candidate(tmp_path):
     assert html.count("<img") == 12 and html.count("judge: <b>accept</b>") == 4 and "real: <b>failure</b>" in html
     assert "base rate" in html and "simulator" not in html.split("<table>")[1]
     assert len(list((tmp_path / "assets").glob("*.png"))) == 12
+
+
+def test_markdown_tables_list_every_verifier_and_baseline(tmp_path):
+    recs = [{"seed": s, "position": i, "kind": k, "strategy": "none", "grasp_offset": None, "place_offset": None,
+             "real_success": ok, "anticipation_recovered": {"f1_at_1cm": 0.4, "f1_at_5mm": 0.2, "gt_contact_frames": 3},
+             "model": {"accepted": False, "chosen": False}, "simulator": {"accepted": ok, "chosen": ok}}
+            for s in (1, 2, 3) for i, (k, ok) in enumerate((("none", True), ("dropped", False)))]
+    from contactflow.verify.report import markdown_tables
+
+    md = markdown_tables({"model": "m", "embodiments": {"panda": result_from_records(
+        {"embodiment": "panda", "candidates": recs, "scenes": [], "num_candidates": 2})}})
+    assert "| panda | reject all | undefined | 0 | 0.50 |" in md
+    assert "| panda | simulator as world model (upper bound) | 1.00 [1.00, 1.00] | 1.00 [1.00, 1.00] |" in md
+    assert "| panda | m | undefined | 0.00 [0.00, 0.00] |" in md and "3 x 2" in md
