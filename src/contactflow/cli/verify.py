@@ -9,13 +9,23 @@ Spearman correlation with scene-bootstrap CIs)."""
 from __future__ import annotations
 
 import json
+import os
+from dataclasses import replace
+from pathlib import Path
 
 from contactflow.cli.verbs import VERBS
+from contactflow.core.atomic import atomic_write_json
+from contactflow.demo.config import HELDOUT_SEED_BASE
+from contactflow.demo.run import MODELS_DIR
+from contactflow.demo.scenes import demo_sim_config
+from contactflow.model.configuration_contactflow import DECODE_MODES
+from contactflow.model.world_model import ContactFlowWorldModel
+from contactflow.verify.judges import ColorTrackJudge, GeminiJudge, OpenAICompatibleJudge
+from contactflow.verify.report import markdown_tables
+from contactflow.verify.sim import measure_verifier, rejudge_saved
 
 
 def register(subparsers) -> None:
-    from contactflow.model.configuration_contactflow import DECODE_MODES
-
     p = subparsers.add_parser("verify", help=VERBS["verify"], description=__doc__)
     p.add_argument("--model", default="demo_contactflow",
                    help="world model: a checkpoint folder, a committed demo model name (default "
@@ -62,10 +72,6 @@ def register(subparsers) -> None:
 
 
 def make_judge(args):
-    import os
-
-    from contactflow.verify.judges import ColorTrackJudge, GeminiJudge, OpenAICompatibleJudge
-
     if args.judge == "color":
         return ColorTrackJudge(tracker=getattr(args, "judge_tracker", "auto"))
     if args.judge == "openai":
@@ -85,21 +91,12 @@ def _fmt(ci: dict | None) -> str:
 
 
 def run(args) -> int:
-    from dataclasses import replace
-    from pathlib import Path
-
-    from contactflow.demo.config import HELDOUT_SEED_BASE
-    from contactflow.demo.run import MODELS_DIR
-    from contactflow.demo.scenes import demo_sim_config
-    from contactflow.verify.sim import measure_verifier
 
     if args.rejudge:
         return _rejudge(args)
     model = None
     model_name = args.model
     if args.model != "simulator":
-        from contactflow.model.world_model import ContactFlowWorldModel
-
         path = Path(args.model) if Path(args.model).is_dir() else MODELS_DIR / args.model
         model = ContactFlowWorldModel.from_pretrained(path)
     judge = make_judge(args)
@@ -117,8 +114,6 @@ def run(args) -> int:
         results[emb]["model_name"] = model_name
     out = {"command": "contactflow verify", "model": model_name, "seeds": [seeds[0], seeds[-1]], "embodiments": results}
     if args.out:
-        from contactflow.core.atomic import atomic_write_json
-
         atomic_write_json(args.out, out)
     if args.json:
         print(json.dumps(out, indent=2))
@@ -128,10 +123,6 @@ def run(args) -> int:
 
 
 def _rejudge(args) -> int:
-    from dataclasses import replace
-
-    from contactflow.demo.scenes import demo_sim_config
-    from contactflow.verify.sim import rejudge_saved
 
     judge = make_judge(args)
     results, model_name = {}, None
@@ -147,8 +138,6 @@ def _rejudge(args) -> int:
     out = {"command": "contactflow verify --rejudge", "model": model_name, "sources": list(args.rejudge),
            "embodiments": results}
     if args.out:
-        from contactflow.core.atomic import atomic_write_json
-
         atomic_write_json(args.out, out)
     if args.json:
         print(json.dumps(out, indent=2))
@@ -159,8 +148,6 @@ def _rejudge(args) -> int:
 
 def _print(results: dict, model_name: str, policy_eval: bool, markdown: bool = False) -> None:
     if markdown:
-        from contactflow.verify.report import markdown_tables
-
         print(markdown_tables({"model": model_name, "embodiments": results}))
         return
     for emb, r in results.items():

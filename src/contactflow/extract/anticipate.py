@@ -30,19 +30,30 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from contactflow.backends import OracleDetector3D
+from contactflow.backends.geometric import fit_support_plane
 from contactflow.backends.protocols import Box3D
 from contactflow.core.camera import Camera
 from contactflow.core.errors import ValidationError
 from contactflow.core.flow import ContactFlow
 from contactflow.core.transforms import invert, make_pose, transform_points
 from contactflow.core.validate import check_array
-from contactflow.data.embodiments import EmbodimentSpec
+from contactflow.data.embodiments import EmbodimentSpec, get_embodiment
+from contactflow.data.lerobot import LeRobotDataset
+from contactflow.extract.object_pose import (
+    ObjectObservation,
+    PartialCloudReconstructor,
+    posed_points,
+    recover_object_pose,
+)
 from contactflow.extract.robot.config import RobotExtractionConfig
 from contactflow.extract.robot.contact import FingerGeometry
 from contactflow.extract.robot.frame_contact import finger_contact_frame, flow_from_frame_points, wrist_moved
 from contactflow.extract.robot.kinematics import EpisodeKinematics
 from contactflow.extract.robot.scene import ObservedObject, moved_object_model
 from contactflow.extract.robot.tracks import FramePoints
+from contactflow.extract.score import aggregate_scores, score_flow
+from contactflow.geometry.description import load_robot_model
 
 EXTRACTOR = "contactflow.extract.anticipate"
 
@@ -126,14 +137,6 @@ def recover_object(rgb: np.ndarray, depth: np.ndarray, mask: np.ndarray, camera:
     Raises:
         ValidationError: too few object pixels with valid depth.
     """
-    from contactflow.backends.geometric import fit_support_plane
-    from contactflow.extract.object_pose import (
-        ObjectObservation,
-        PartialCloudReconstructor,
-        posed_points,
-        recover_object_pose,
-    )
-
     obs = ObjectObservation.from_frame(np.asarray(rgb), np.asarray(depth, np.float32), np.asarray(mask, bool), camera,
                                        min_points=5)
     rec = PartialCloudReconstructor().reconstruct(obs)
@@ -157,8 +160,6 @@ def gripper_kinematics(spec: EmbodimentSpec, T_world_tcp: np.ndarray, gripper_st
     """Finger link poses for a planned TCP trajectory: the gripper's own forward kinematics
     (opening joints from the state, held joints at their positions, arm joints irrelevant) hung
     from ``T_world_tcp``."""
-    from contactflow.geometry.description import load_robot_model
-
     model = load_robot_model(spec.resolve_path(), mesh_source, 0.02)
     g = spec.gripper
     T = len(T_world_tcp)
@@ -312,11 +313,6 @@ def score_dataset(dataset: str, samples: int = 6000) -> dict:
     """Anticipate every episode of a simulator dataset from its recorded TCP trajectory and gripper
     state, with the dataset's object mesh at its first-frame pose as the recovered model, and
     score against the ground-truth patch (episodes without a usable mesh are left out)."""
-    from contactflow.backends import OracleDetector3D
-    from contactflow.data.embodiments import get_embodiment
-    from contactflow.data.lerobot import LeRobotDataset
-    from contactflow.extract.score import aggregate_scores, score_flow
-
     ds = LeRobotDataset(dataset)
     per, skipped = [], []
     for i in range(len(ds)):

@@ -24,6 +24,7 @@ import numpy as np
 
 from contactflow.core.errors import ContactFlowError, ValidationError
 from contactflow.core.validate import check_array
+from contactflow.core.video import write_video
 
 
 @dataclass
@@ -275,8 +276,6 @@ class GeminiJudge:
 
 def _encode_mp4(video: np.ndarray, fps: float) -> bytes:
     import tempfile
-
-    from contactflow.core.video import write_video
 
     with tempfile.TemporaryDirectory() as d:
         path = os.path.join(d, "clip.mp4")

@@ -24,14 +24,22 @@
 from __future__ import annotations
 
 import json
+import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
+from contactflow.backends import OracleDetector3D
+from contactflow.core.atomic import atomic_write_json
 from contactflow.core.errors import ValidationError
 from contactflow.core.flow import ContactFlow
-from contactflow.verify.judges import JudgeContext
+from contactflow.data.embodiments import get_embodiment
+from contactflow.extract.anticipate import anticipate_contact_flow, object_from_surface, recover_object
+from contactflow.extract.score import score_flow
+from contactflow.sim.runner import planned_trajectory, simulate_episode
+from contactflow.verify.judges import ColorTrackJudge, JudgeContext
 from contactflow.verify.loop import ExecutionResult, Observation, VerifyConfig, propose_imagine_verify_act
 from contactflow.verify.stats import bootstrap_ci, pearson, spearman
 from contactflow.verify.types import PlannedTrajectory
@@ -66,15 +74,11 @@ class SimScene:
     def recovered_object(self):
         """The object recovered from the first frame by ``extract.object_pose`` (cached)."""
         if not hasattr(self, "_recovered"):
-            from contactflow.extract.anticipate import recover_object
-
             self._recovered = recover_object(self.observation.first_frame, self.depth, self.object_mask, self.camera)
         return self._recovered
 
     def oracle_object(self):
         """The simulator's mesh at its first-frame pose: the upper bound of anticipation."""
-        from contactflow.extract.anticipate import object_from_surface
-
         if self.object_surface_world is None:
             raise ValidationError("scene.object_surface_world", "the simulator's object mesh", "None")
         return object_from_surface(self.object_surface_world, self.camera)
@@ -82,9 +86,6 @@ class SimScene:
 
 def sim_scene_observation(config, seed: int, samples: int = 4000) -> SimScene:
     """Render the first frame of scene ``seed`` and what acting needs from it."""
-    from contactflow.backends import OracleDetector3D
-    from contactflow.sim.runner import simulate_episode
-
     first = simulate_episode(replace(config, num_frames=2, force_failure_mode="none"), seed)
     stream = first.camera_stream()
     name = next(iter(first.objects))
@@ -112,8 +113,6 @@ class SimPlanPolicy:
         self.config, self.seed, self.strategies = config, seed, strategies
 
     def plan(self, md: dict) -> PlannedTrajectory:
-        from contactflow.sim.runner import planned_trajectory
-
         plan = planned_trajectory(plan_config(self.config, md), self.seed)
         return PlannedTrajectory(plan["T_world_tcp"], plan["gripper"], plan["fps"], self.config.embodiment, md)
 
@@ -147,8 +146,6 @@ class SimExecutor:
         self.episodes: dict = {}
 
     def episode(self, trajectory: PlannedTrajectory):
-        from contactflow.sim.runner import simulate_episode
-
         key = candidate_key(trajectory.metadata)
         if key not in self.episodes:
             self.episodes[key] = simulate_episode(plan_config(self.config, trajectory.metadata), key[0])
@@ -163,9 +160,6 @@ def sim_anticipator(scene: SimScene, source: str = "recovered"):
     """trajectory -> anticipated contact flow (extraction geometry), from the object recovered by
     ``extract.object_pose`` (``source="recovered"``) or the simulator's mesh (``"oracle"``, an
     upper bound)."""
-    from contactflow.data.embodiments import get_embodiment
-    from contactflow.extract.anticipate import anticipate_contact_flow
-
     if source not in ("recovered", "oracle"):
         raise ValidationError("anticipation source", "'recovered' or 'oracle'", repr(source))
 
@@ -258,12 +252,6 @@ def measure_verifier(model, config, seeds, judge=None, steps: int = 20, clip_fra
     Candidate order is shuffled per scene (seeded by the scene) and ties are broken at random;
     the learned model and the simulator bound see the same candidates in the same order.
     """
-    import time
-
-    from tqdm import tqdm
-
-    from contactflow.extract.score import score_flow
-    from contactflow.verify.judges import ColorTrackJudge
 
     judge = judge or ColorTrackJudge()
     model = None if isinstance(model, str) and model == "simulator" else model
@@ -317,8 +305,6 @@ def measure_verifier(model, config, seeds, judge=None, steps: int = 20, clip_fra
                 "imagine_calls_per_scene": sorted(set(imagine_calls)), "seconds": round(time.perf_counter() - t0, 1),
                 "scenes": scenes, "candidates": records}
         if checkpoint is not None:
-            from contactflow.core.atomic import atomic_write_json
-
             atomic_write_json(checkpoint, meta)
     return result_from_records(meta)
 
@@ -495,8 +481,6 @@ def rejudge_saved(meta: dict, config, judge, progress: bool = True) -> dict:
     checkpoint) with ``judge``: the loop is replayed per scene with :class:`ReplayImaginer`, so
     only the verdicts, acceptances and choices change; real outcomes and anticipation scores are
     kept. Returns the new result (with ``summary`` and ``policy_evaluation``)."""
-    from tqdm import tqdm
-
     records = [dict(r) for r in meta["candidates"]]
     wms = [wm for wm in ("model", "simulator") if wm in records[0]]
     by_seed: dict = {}

@@ -21,7 +21,9 @@ from __future__ import annotations
 import numpy as np
 
 from contactflow.core.camera import Camera
+from contactflow.core.confidence import modulate_confidence
 from contactflow.core.flow import ContactFlow
+from contactflow.core.transforms import rotation_angle_between
 from contactflow.extract.robot.config import RobotExtractionConfig
 from contactflow.extract.robot.contact import (
     FingerContact,
@@ -39,8 +41,6 @@ from contactflow.extract.robot.tracks import FramePoints, assign_track_ids, disp
 def wrist_moved(T_a: np.ndarray, T_b: np.ndarray, lock_motion: float) -> bool:
     """Whether the grip frame moved more than ``lock_motion`` (rotation counted as ``lock_motion``
     per 0.05 rad) between two poses."""
-    from contactflow.core.transforms import rotation_angle_between
-
     return bool(np.linalg.norm(T_a[:3, 3] - T_b[:3, 3]) + rotation_angle_between(T_a, T_b) * lock_motion / 0.05
                 > lock_motion)
 
@@ -106,7 +106,5 @@ def flow_from_frame_points(frames: list[FramePoints], fps: float, camera: Camera
     flow = ContactFlow.from_frames(packed, fps, camera, ids, [f.agents for f in frames], agents=tuple(agents),
                                    coordinate_frame="world", metadata=metadata).to_camera(camera)
     if cfg.confidence is not None and flow.num_points:
-        from contactflow.core.confidence import modulate_confidence
-
         flow = modulate_confidence(flow, cfg.confidence)
     return flow
