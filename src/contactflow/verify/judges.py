@@ -25,6 +25,7 @@ import numpy as np
 from contactflow.core.errors import ContactFlowError, ValidationError
 from contactflow.core.validate import check_array
 from contactflow.core.video import write_video
+from contactflow.metrics.object_track import appearance_from_frame, track_object
 
 
 @dataclass
@@ -289,11 +290,11 @@ def _encode_mp4(video: np.ndarray, fps: float) -> bytes:
 class ColorTrackJudge:
     """Geometric built-in judge (not a VLM): track the target object, check where it ends.
 
-    Tracking (``tracker``): ``"object_track"`` is the validated evaluation tracker
+    Tracking (``tracker``): ``"object_track"`` (default) is the validated evaluation tracker
     (``contactflow.metrics.object_track``: the object's first-frame appearance against the
     background, largest component, "not found" when too small); ``"color"`` is the older rule
     (pixels within ``color_tolerance`` of the median first-frame colour, largest blob);
-    ``"auto"`` takes ``object_track`` when it is installed. The rollout succeeds when, over the
+    ``"auto"`` is ``object_track``. The rollout succeeds when, over the
     last ``final_frames`` frames, at least ``inside_fraction`` of the object's pixels lie inside
     ``context.target_mask`` and the object is visible (at least ``min_pixels``); a frame where
     the object is not found scores 0 (never replaced).
@@ -319,20 +320,12 @@ class ColorTrackJudge:
 
     @property
     def tracker_used(self) -> str:
-        if self.tracker != "auto":
-            return self.tracker
-        import importlib.util
-
-        return "object_track" if importlib.util.find_spec("contactflow.metrics.object_track") else "color"
+        return "object_track" if self.tracker == "auto" else self.tracker
 
     def locate(self, video: np.ndarray, object_mask: np.ndarray) -> list[np.ndarray]:
         """Per-frame (H, W) bool masks of the tracked object (empty where not found)."""
         if self.tracker_used == "object_track":
-            import importlib
-
-            ot = importlib.import_module("contactflow.metrics.object_track")
-            track = ot.track_object(video, ot.appearance_from_frame(video[0], object_mask),
-                                    min_pixels=self.min_pixels)
+            track = track_object(video, appearance_from_frame(video[0], object_mask), min_pixels=self.min_pixels)
             return [np.asarray(m, bool) for m in track.mask]
         from scipy import ndimage
 
