@@ -20,16 +20,21 @@ def _flow(T, shift=0.0):
 
 
 class CountingModel:
-    """Imagines frame t of a clip as its first frame + t (so the chaining shows in the pixels)."""
+    """Imagines frame t of a clip as its first frame + t (so the chaining shows in the pixels); all
+    K candidates of a clip arrive in one call (one first frame, or one per candidate)."""
 
     def __init__(self):
         self.calls = []
 
-    def imagine(self, first_frame, contact_flow, steps, seed):
-        n = contact_flow.num_frames
-        self.calls.append({"first": int(first_frame[0, 0, 0]), "start": contact_flow.metadata.get("crop_start", 0),
+    def imagine(self, first_frame, contact_flows, steps, seed, decode="direct", guidance=1.0):
+        firsts = np.asarray(first_frame)
+        firsts = np.broadcast_to(firsts, (len(contact_flows), *firsts.shape)) if firsts.ndim == 3 else firsts
+        n = contact_flows[0].num_frames
+        self.calls.append({"first": [int(f[0, 0, 0]) for f in firsts],
+                           "start": contact_flows[0].metadata.get("crop_start", 0), "K": len(contact_flows),
                            "frames": n, "steps": steps, "seed": seed})
-        return np.stack([np.clip(first_frame.astype(int) + t, 0, 255).astype(np.uint8) for t in range(n)])
+        return np.stack([np.stack([np.clip(f.astype(int) + t, 0, 255).astype(np.uint8) for t in range(n)])
+                         for f in firsts])
 
 
 def test_a_plan_of_three_clips_is_imagined_as_one_continuous_video():
@@ -40,8 +45,9 @@ def test_a_plan_of_three_clips_is_imagined_as_one_continuous_video():
     assert [v.shape for v in videos] == [(33, H, W, 3)] * 2
     # frame t of the plan is first + t: clip 2 started from clip 1's last frame (10 + 16), not from frame 0
     np.testing.assert_array_equal(videos[0][:, 0, 0, 0], 10 + np.arange(33))
-    assert [(c["start"], c["first"], c["frames"], c["seed"]) for c in model.calls] == [
-        (0, 10, 17, 5), (0, 10, 17, 5), (16, 26, 17, 21), (16, 26, 17, 21)]
+    # one batched call per clip with both candidates; clip 2 from each candidate's own last frame
+    assert [(c["start"], c["first"], c["K"], c["frames"], c["seed"]) for c in model.calls] == [
+        (0, [10, 10], 2, 17, 5), (16, [26, 26], 2, 17, 21)]
     assert all(c["steps"] == 3 for c in model.calls)
 
 
