@@ -225,16 +225,19 @@ def test_redact_removes_url_credentials_and_key_values(monkeypatch):
 
 
 def test_a_judge_base_url_key_never_appears_in_errors(monkeypatch):
-    from contactflow.core.errors import ContactFlowError
+    from contactflow.core.errors import ContactFlowError, ValidationError
     from contactflow.verify.judges import OpenAICompatibleJudge
 
     monkeypatch.setenv("MY_JUDGE_KEY", "topsecretvalue")
     video = np.zeros((4, 16, 16, 3), np.uint8)
-    for base in ("http://user:topsecretvalue@127.0.0.1:9/v1", "http://127.0.0.1:9/v1"):
-        judge = OpenAICompatibleJudge("m", base, api_key_env="MY_JUDGE_KEY", num_frames=2, timeout_s=2)
-        with pytest.raises(ContactFlowError) as info:
-            judge.judge(video, "put the cube in the tray", 8.0)
-        assert "topsecretvalue" not in str(info.value) and "unreachable" in str(info.value)
+    # a key inside the base URL is refused before any request, and the message does not repeat it
+    with pytest.raises(ValidationError) as refused:
+        OpenAICompatibleJudge("m", "http://user:topsecretvalue@127.0.0.1:9/v1", api_key_env="MY_JUDGE_KEY")
+    assert "topsecretvalue" not in str(refused.value) and "credentials" in str(refused.value)
+    judge = OpenAICompatibleJudge("m", "http://127.0.0.1:9/v1", api_key_env="MY_JUDGE_KEY", num_frames=2, timeout_s=2)
+    with pytest.raises(ContactFlowError) as info:
+        judge.judge(video, "put the cube in the tray", 8.0)
+    assert "topsecretvalue" not in str(info.value) and "unreachable" in str(info.value)
 
 
 @pytest.mark.parametrize("body,expected", [(b"<html>502 Bad Gateway</html>", "not JSON"),
@@ -255,7 +258,8 @@ def test_judge_non_json_and_malformed_bodies_are_project_errors(monkeypatch, bod
             return False
 
     monkeypatch.setattr(urllib.request, "urlopen", lambda req, timeout: Resp(body))
-    judge = OpenAICompatibleJudge("m", "http://u:k3y-s3cr3t@judge.local/v1", num_frames=2)
+    monkeypatch.setenv("MY_JUDGE_KEY", "k3y-s3cr3t")
+    judge = OpenAICompatibleJudge("m", "http://judge.local/v1", api_key_env="MY_JUDGE_KEY", num_frames=2)
     with pytest.raises(ContactFlowError, match=expected) as info:
         judge.judge(np.zeros((3, 8, 8, 3), np.uint8), "x", 8.0)
     assert "k3y-s3cr3t" not in str(info.value)
@@ -272,20 +276,20 @@ def test_judge_http_error_is_a_project_error(monkeypatch):
         raise urllib.error.HTTPError(req.full_url, 401, "Unauthorized", {}, None)
 
     monkeypatch.setattr(urllib.request, "urlopen", fail)
-    judge = OpenAICompatibleJudge("m", "http://u:k3y-s3cr3t@judge.local/v1", num_frames=2)
+    monkeypatch.setenv("MY_JUDGE_KEY", "k3y-s3cr3t")
+    judge = OpenAICompatibleJudge("m", "http://judge.local/v1", api_key_env="MY_JUDGE_KEY", num_frames=2)
     with pytest.raises(ContactFlowError, match="HTTP 401") as info:
         judge.judge(np.zeros((3, 8, 8, 3), np.uint8), "x", 8.0)
     assert "k3y-s3cr3t" not in str(info.value)
 
 
-def test_gemini_judge_without_google_genai_says_what_to_install(monkeypatch):
-    import sys
-
-    from contactflow.core.errors import MissingDependencyError
+def test_gemini_judge_without_a_key_says_which_variable_to_set(monkeypatch):
+    # the Gemini judge speaks the REST API over urllib (no google-genai): a missing key is one line
+    from contactflow.core.errors import ContactFlowError
     from contactflow.verify.judges import GeminiJudge
 
-    monkeypatch.setitem(sys.modules, "google.genai", None)  # import fails as if not installed
-    with pytest.raises(MissingDependencyError, match="vlm"):
+    monkeypatch.delenv("GEMINI_API_KEY", raising=False)
+    with pytest.raises(ContactFlowError, match=r"\$GEMINI_API_KEY"):
         GeminiJudge().judge(np.zeros((3, 8, 8, 3), np.uint8), "x", 8.0)
 
 

@@ -268,8 +268,9 @@ def plan_pick_and_place(scene: Scene, config: SimConfig, phases: PhaseDurations,
     carry_z = TABLE_TOP_Z + ws.carry_height
     tray = scene.tray_center
     height_below_tcp = grasp.center[2] - grasp.z_bottom
-    place = np.array([tray[0], tray[1], TABLE_TOP_Z + 0.012 * ws.tray_scale / 0.5 + height_below_tcp + 0.015])
-    above_tray = np.array([tray[0], tray[1], carry_z])
+    px, py = tray[0] + float(config.place_offset[0]), tray[1] + float(config.place_offset[1])
+    place = np.array([px, py, TABLE_TOP_Z + 0.012 * ws.tray_scale / 0.5 + height_below_tcp + 0.015])
+    above_tray = np.array([px, py, carry_z])
     details = {"grasp_point": grasp.center.tolist(), "grasp_yaw": yaw, "finger_reach": reach,
                "object_half_width": grasp.half_width, "object_half_length": grasp.half_length,
                "task": draw.task, "variation": draw.to_dict()}
@@ -279,6 +280,12 @@ def plan_pick_and_place(scene: Scene, config: SimConfig, phases: PhaseDurations,
     place = place + [0, 0, draw.release_height - 0.015 + lift_for_tilt]
 
     target = grasp.center.copy() + [0, 0, lift_for_tilt]
+    if any(config.grasp_offset):  # a perturbed plan (contactflow.verify proposes these)
+        o = config.grasp_offset
+        target = target + o[0] * grasp.side_dir + o[1] * grasp.closing_dir + np.array([0.0, 0.0, o[2]])
+        details["perturbed_grasp_offset"] = [float(v) for v in o]
+    if any(config.place_offset):
+        details["perturbed_place_offset"] = [float(v) for v in config.place_offset]
     if draw.task == "near_miss":
         offset = draw.side_sign * (grasp.half_length + FINGER_HALF_WIDTH + draw.near_miss_gap) * grasp.side_dir
         target = target + offset

@@ -33,19 +33,15 @@ from scipy.ndimage import binary_dilation, binary_erosion
 from contactflow.backends.oracle import box_of_mask_points
 from contactflow.backends.protocols import Box3D, FilterDecision, FrameObservation, InteractionSample, Segmenter2D
 from contactflow.core.camera import Camera
-from contactflow.core.confidence import modulate_confidence
 from contactflow.core.errors import ValidationError
 from contactflow.core.flow import ContactFlow
-from contactflow.core.transforms import invert, rotation_angle_between, transform_points
+from contactflow.core.transforms import invert, transform_points
 from contactflow.data.episode import CameraStream, Episode
 from contactflow.extract.robot.config import EpisodeSkipped, RobotBackends, RobotExtractionConfig
 from contactflow.extract.robot.contact import (
-    FingerContact,
     FingerGeometry,
-    back_finger_contact,
-    front_finger_contact,
-    is_front_finger,
 )
+from contactflow.extract.robot.frame_contact import finger_contact_frame, flow_from_frame_points, wrist_moved
 from contactflow.extract.robot.kinematics import EpisodeKinematics, episode_kinematics
 from contactflow.extract.robot.render import RobotMeshes, align_to_mask, shift_image
 from contactflow.extract.robot.scene import (
@@ -58,7 +54,7 @@ from contactflow.extract.robot.scene import (
     observe,
     select_interacting_object,
 )
-from contactflow.extract.robot.tracks import FramePoints, assign_track_ids, displacements
+from contactflow.extract.robot.tracks import FramePoints
 
 EXTRACTOR = "contactflow.extract.robot"
 
@@ -95,11 +91,6 @@ class StageTimer:
             yield
         finally:
             self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - t0
-
-
-def _wrist_moved(T_a: np.ndarray, T_b: np.ndarray, lock_motion: float) -> bool:
-    return bool(np.linalg.norm(T_a[:3, 3] - T_b[:3, 3]) + rotation_angle_between(T_a, T_b) * lock_motion / 0.05
-                > lock_motion)
 
 
 # ---------------------------------------------------------------------------------------- state
@@ -462,45 +453,12 @@ def _object_now(inp: EpisodeInputs, masks: RobotMasks, scene: ObjectScene, backe
 def frame_contact(inp: EpisodeInputs, masks: RobotMasks, fingers: list[FingerGeometry], obj_t: ObservedObject,
                   fallback: ObservedObject, surface: np.ndarray | None, t: int, phase_id: int,
                   cfg: RobotExtractionConfig, observed_only: bool = False) -> tuple[FramePoints, list[str]]:
-    """Stages 6-7 for one frame: each finger's role (front/back) and contact points.
-
-    Front finger: observed object points near its surface; back finger: its rendered depth
-    inside the object mask and its surface samples near the box (or, with a pose oracle, the
-    mesh samples near it). ``observed_only`` (open gripper): every finger takes only observed
-    object points near its surface (no box rule: an open finger beside the object is not
-    pressed against its unobserved side). Returns the frame's points (empty below
-    ``cfg.min_contact_points``) and the roles.
-    """
-    kin, camera = inp.kin, inp.camera
-    H, W = camera.height, camera.width
-    pts, ags, keys, dists, roles = [], [], [], [], []
-    for i, fg in enumerate(fingers):
-        samples = fg.samples_world(kin, t)
-        front = is_front_finger(fg.pad_center_world(kin, t), obj_t if len(obj_t.points_world) else fallback, camera)
-        roles.append("front" if front else "back")
-        r = fg.render(kin, t, camera)
-        dy, dx = masks.shifts[t]
-        depth_i = r.depth if (dy, dx) == (0, 0) else shift_image(r.depth, int(dy), int(dx), np.inf)
-        if not len(obj_t.points_world):
-            c = FingerContact.none()
-        elif front or observed_only:
-            c = front_finger_contact(samples, obj_t, cfg.contact_distance)
-            c.keys[:] = c.keys + phase_id * H * W
-            if (cfg.front_box_rule or len(c) < cfg.min_front_points) and not observed_only:
-                # the face under this finger is barely observed (e.g. the object was picked up
-                # while the fingers were still closing): use the box rule too
-                b = back_finger_contact(depth_i, samples, obj_t, camera, cfg.contact_distance, surface)
-                c = FingerContact(np.concatenate([c.points_world, b.points_world]),
-                                  np.concatenate([c.distance, b.distance]), np.concatenate([c.keys, b.keys]))
-        else:
-            c = back_finger_contact(depth_i, samples, obj_t, camera, cfg.contact_distance, surface)
-        pts.append(c.points_world)
-        ags.append(np.full(len(c), i, np.int16))
-        keys.append(c.keys)
-        dists.append(c.distance)
-    fp = FramePoints(np.concatenate(pts), np.concatenate(ags), np.concatenate(keys),
-                     np.exp(-0.5 * (np.concatenate(dists) / cfg.closeness_sigma) ** 2))
-    return (fp if len(fp) >= cfg.min_contact_points else FramePoints()), roles
+    """Stages 6-7 for one frame: each finger's role (front/back) and contact points, by
+    :func:`contactflow.extract.robot.frame_contact.finger_contact_frame` (the one per-frame rule,
+    shared with inference-time anticipation) at this frame's render alignment shift."""
+    dy, dx = masks.shifts[t]
+    return finger_contact_frame(inp.kin, t, fingers, obj_t, fallback, inp.camera, cfg, phase_id, surface,
+                                (int(dy), int(dx)), observed_only=observed_only)
 
 
 def track_contact(inp: EpisodeInputs, masks: RobotMasks, scene: ObjectScene, backends: RobotBackends,
@@ -528,7 +486,7 @@ def track_contact(inp: EpisodeInputs, masks: RobotMasks, scene: ObjectScene, bac
         elif gs.closed_from is None:
             gs.closed_from = t
         if closed and gs.armed and gs.first_contact is not None and gs.prev_free is not None and \
-                _wrist_moved(inp.kin.grip[t], gs.first_contact[1], cfg.lock_motion):
+                wrist_moved(inp.kin.grip[t], gs.first_contact[1], cfg.lock_motion):
             _start_carry(inp, gs, track, t, len(fingers))
             continue
         with timer("7_object_now"):
@@ -554,24 +512,15 @@ def track_contact(inp: EpisodeInputs, masks: RobotMasks, scene: ObjectScene, bac
 # ---------------------------------------------------------------------------------------- stages 9-11
 def contact_flow(inp: EpisodeInputs, track: ContactTrack, backends: RobotBackends, cfg: RobotExtractionConfig,
                  timer: StageTimer | None = None) -> ContactFlow:
-    """Stages 9-10: correspondences, Hough smoothing, base confidence and its modulation (camera frame)."""
+    """Stages 9-10: correspondences, Hough smoothing, base confidence and its modulation (camera
+    frame), by :func:`contactflow.extract.robot.frame_contact.flow_from_frame_points` (shared with
+    anticipation)."""
     timer = timer or StageTimer()
-    frames = track.frames
-    with timer("9_tracks"):
-        ids = assign_track_ids(frames, cfg.match_radius)
-        disp, _ = displacements(frames, ids, cfg.match_radius, cfg.hough)
-    with timer("10_confidence"):
-        packed = [np.concatenate([f.points, d, np.clip(f.weights, 0, 1)[:, None]], 1).astype(np.float32)
-                  if len(f) else np.zeros((0, 7), np.float32) for f, d in zip(frames, disp)]
-        meta = {"source_episode": inp.episode.episode_id, "extractor": EXTRACTOR, "embodiment": inp.kin.spec.name,
-                "backends": backends.names(), "noun_extractor": backends.nouns.name}
-        flow_world = ContactFlow.from_frames(packed, inp.episode.fps, inp.camera, ids, [f.agents for f in frames],
-                                             agents=tuple(inp.kin.spec.gripper.finger_labels),
-                                             coordinate_frame="world", metadata=meta)
-        flow = flow_world.to_camera(inp.camera)
-        if cfg.confidence is not None and flow.num_points:
-            flow = modulate_confidence(flow, cfg.confidence)
-    return flow
+    meta = {"source_episode": inp.episode.episode_id, "extractor": EXTRACTOR, "embodiment": inp.kin.spec.name,
+            "backends": backends.names(), "noun_extractor": backends.nouns.name}
+    with timer("9_tracks"):  # stages 9 and 10 together: track ids, displacements, confidence
+        return flow_from_frame_points(track.frames, inp.episode.fps, inp.camera,
+                                      tuple(inp.kin.spec.gripper.finger_labels), cfg, meta)
 
 
 def quality_filter(inp: EpisodeInputs, masks: RobotMasks, scene: ObjectScene, flow: ContactFlow,
