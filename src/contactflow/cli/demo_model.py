@@ -18,8 +18,10 @@ import torch
 
 from contactflow.cli import _checks as C
 from contactflow.cli.verbs import VERBS
+from contactflow.core.atomic import atomic_write_json
 from contactflow.core.errors import ValidationError
-from contactflow.demo.heldout import evaluate_demo, results_table, write_heldout_results
+from contactflow.demo.carry import carry_clips, carry_table, evaluate_carry, json_ready
+from contactflow.demo.heldout import evaluate_demo, results_table, save_strip, write_heldout_results
 from contactflow.demo.scenes import generate_demo_data
 from contactflow.model.checkpoint import checkpoint_control_source, package_model
 from contactflow.model.configuration_contactflow import DECODE_MODES
@@ -36,6 +38,8 @@ def register(subparsers) -> None:
     g.add_argument("--out", required=True)
     g.add_argument("--episodes", type=int, required=True)
     g.add_argument("--first-seed", type=int, default=0)
+    g.add_argument("--size", type=int, default=64, help="rendered width = height (default 64)")
+    g.add_argument("--embodiment", default=None, help="robot (default: the simulator's, panda)")
     g.add_argument("--no-progress", action="store_true")
     g.set_defaults(func=run_data)
 
@@ -81,11 +85,27 @@ def register(subparsers) -> None:
     e.add_argument("--no-progress", action="store_true")
     e.set_defaults(func=run_evaluate)
 
+    c = sub.add_parser("evaluate-carry", help="does the model carry the object? (validated object tracker, "
+                                              "PSNR/SSIM, 95%% CIs; docs/model.md)")
+    c.add_argument("--model", action="append", required=True, metavar="NAME=DIR")
+    c.add_argument("--heldout", action="append", required=True, metavar="LABEL=DATASET",
+                   help="held-out LeRobot dataset per embodiment, e.g. panda=sim_heldout_panda")
+    c.add_argument("--out", required=True, help="results directory (results.json, results.md, strips)")
+    c.add_argument("--size", type=int, default=64, help="clip height = width (pixels)")
+    c.add_argument("--steps", type=int, default=10)
+    c.add_argument("--clips", type=int, default=None, help="at most this many clips per embodiment")
+    c.add_argument("--batch", type=int, default=8, help="clips imagined per batched call")
+    c.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    c.add_argument("--no-progress", action="store_true")
+    c.set_defaults(func=run_evaluate_carry)
+
 
 def run_data(args) -> int:
     C.int_in("--episodes", args.episodes, 1, 1_000_000)
     C.seed("--first-seed", args.first_seed)
-    print(generate_demo_data(args.out, args.episodes, args.first_seed, progress=not args.no_progress))
+    C.int_in("--size", args.size, 16, 1024)
+    print(generate_demo_data(args.out, args.episodes, args.first_seed, progress=not args.no_progress,
+                             size=args.size, embodiment=args.embodiment))
     return 0
 
 
@@ -138,4 +158,41 @@ def run_evaluate(args) -> int:
                            progress=not args.no_progress)
     write_heldout_results(result, args.out)
     print(results_table(result))
+    return 0
+
+
+def run_evaluate_carry(args) -> int:
+    C.int_in("--steps", args.steps, 1, 10_000)
+    C.int_in("--size", args.size, 16, 1024)
+    C.int_in("--batch", args.batch, 1, 1024)
+    torch.set_num_threads(args.threads)
+    models, sources = {}, {}
+    for spec in args.model:
+        if "=" not in spec:
+            raise ValidationError("--model", "NAME=DIR", repr(spec))
+        name, path = spec.split("=", 1)
+        if not name.strip() or name in models:
+            raise ValidationError("--model", "distinct, non-empty NAME=DIR names", repr(spec))
+        models[name] = ContactFlowWorldModel.from_pretrained(path)
+        sources[name] = checkpoint_control_source(Path(path))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    results, md = {}, []
+    for spec in args.heldout:
+        if "=" not in spec:
+            raise ValidationError("--heldout", "LABEL=DATASET", repr(spec))
+        label, path = spec.split("=", 1)
+        clips = carry_clips(path, args.size, args.size, max_clips=args.clips)
+        r = evaluate_carry(models, clips, sources, steps=args.steps, batch=args.batch, progress=not args.no_progress)
+        videos = r.pop("videos")
+        save_strip(out / f"strip_{label}_{clips[0]['episode_id']}.png",
+                   {"ground truth": clips[0]["rgb"], **{k: v[0] for k, v in videos.items()}})
+        r["settings"].update(heldout=path, size=args.size, models={k: str(v) for k, v in
+                                                                  (s.split("=", 1) for s in args.model)})
+        results[label] = r
+        md.append(f"### {label} ({len(clips)} held-out clips, {args.size}x{args.size}, {args.steps} steps)\n\n"
+                  + carry_table(r) + "\n")
+        atomic_write_json(out / "results.json", json_ready(results))
+        (out / "results.md").write_text("\n".join(md))
+        print(md[-1], flush=True)
     return 0

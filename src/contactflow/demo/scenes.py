@@ -9,6 +9,7 @@ evaluated on 1000-1019; ``contactflow demo`` simulates its held-out scenes with 
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 from tqdm import tqdm
@@ -31,10 +32,17 @@ def demo_sim_config(width: int = 64, height: int = 64, num_frames: int = 33):
         distractors=(0, 0))
 
 
-def generate_demo_data(out: str | Path, episodes: int, first_seed: int = 0, progress: bool = True) -> Path:
-    """Simulate ``episodes`` demo episodes (seeds ``first_seed ..``) into a LeRobot dataset at ``out``."""
-    config = demo_sim_config()
-    with LeRobotWriter(out, fps=config.fps) as writer:
+def generate_demo_data(out: str | Path, episodes: int, first_seed: int = 0, progress: bool = True,
+                       size: int = 64, embodiment: str | None = None) -> Path:
+    """Simulate ``episodes`` demo episodes (seeds ``first_seed ..``) into a LeRobot dataset at ``out``.
+
+    ``size``: rendered width = height (clips are resized to the model's size when read);
+    ``embodiment``: the robot (None: the SimConfig default, Panda).
+    """
+    config = demo_sim_config(width=size, height=size)
+    if embodiment is not None:
+        config = replace(config, embodiment=embodiment)
+    with LeRobotWriter(out, fps=config.fps, robot_type=config.embodiment) as writer:
         for seed in tqdm(range(first_seed, first_seed + episodes), desc="simulate", disable=not progress):
             writer.add_episode(simulate_episode(config, seed))
     return Path(out)

@@ -378,6 +378,6 @@ def truth_object_masks(masks: np.ndarray, height: int, width: int, plan: tuple |
     return out
 
 
-__all__ = ["Estimate", "ObjectAppearance", "ObjectTrack", "TrackScore", "appearance_from_frame", "object_candidates", "object_fraction",
-           "score_track", "summarize_tracks", "track_from_masks", "track_object",
-           "truth_object_masks"]
+__all__ = ["Estimate", "ObjectAppearance", "ObjectTrack", "TrackScore", "appearance_from_frame",
+           "object_candidates", "object_fraction", "score_track", "summarize_tracks", "track_from_masks",
+           "track_object", "truth_object_masks"]

@@ -1,0 +1,28 @@
+"""`contactflow demo-model evaluate-carry`: the object-carry evaluation with the validated tracker."""
+
+import json
+
+from contactflow.cli.main import main
+from contactflow.demo.carry import carry_clips, evaluate_carry
+from contactflow.model.model_names import DEMO_MODELS_DIR as MODELS_DIR
+from contactflow.model.world_model import ContactFlowWorldModel
+
+
+def test_evaluate_carry_scores_every_row_and_copying_frame_0_finds_the_unmoved_cube(tmp_path):
+    held = tmp_path / "held"
+    assert main(["demo-model", "data", "--out", str(held), "--episodes", "1", "--first-seed", "1000",
+                 "--no-progress"]) == 0
+    clips = carry_clips(held, 64, 64)
+    model = ContactFlowWorldModel.from_pretrained(MODELS_DIR / "demo_contactflow")
+    r = evaluate_carry({"cf": model}, clips, steps=1, progress=False)
+    assert set(r["summary"]) == {"cf", "copy frame 0", "VAE round trip (cf)"}
+    copy = r["per_clip"][0]["copy frame 0"]
+    # the repeated real frame 0 always shows the cube (found in every visible frame) where it started,
+    # so its centroid error is the cube's true displacement: large once it is lifted and carried
+    assert copy["detection_rate"] == 1.0 and copy["centroid_error_px"] > 3.0
+    out = tmp_path / "eval"
+    assert main(["demo-model", "evaluate-carry", "--model", f"cf={MODELS_DIR / 'demo_contactflow'}",
+                 "--heldout", f"panda={held}", "--out", str(out), "--steps", "1", "--no-progress"]) == 0
+    saved = json.loads((out / "results.json").read_text())
+    assert set(saved["panda"]["summary"]) == {"cf", "copy frame 0", "VAE round trip (cf)"}
+    assert (out / "results.md").read_text().count("| cf |") == 1
