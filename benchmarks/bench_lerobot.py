@@ -15,7 +15,6 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-from contactflow.data.video_io import VideoAppender
 
 from benchmarks import best_time, result
 from contactflow.core.camera import Camera
