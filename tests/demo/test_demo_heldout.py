@@ -2,15 +2,8 @@
 
 import numpy as np
 
-from contactflow.demo.heldout import evaluate_demo, object_centroid_from_color, results_table
+from contactflow.demo.heldout import evaluate_demo, results_table
 from contactflow.model.world_model import ContactFlowWorldModel
-
-
-def test_object_locator_finds_the_colored_blob_and_reports_none_when_absent():
-    frame = np.full((20, 20, 3), 128, np.uint8)
-    frame[5:8, 10:13] = (250, 10, 10)
-    assert np.allclose(object_centroid_from_color(frame, np.array([255, 0, 0])), [6.0, 11.0])
-    assert object_centroid_from_color(np.full((20, 20, 3), 128, np.uint8), np.array([255, 0, 0])) is None
 
 
 def test_evaluation_scores_models_and_the_copy_baseline_on_every_clip(synthetic_dataset):
@@ -20,8 +13,10 @@ def test_evaluation_scores_models_and_the_copy_baseline_on_every_clip(synthetic_
     assert set(result["per_model"]) == {"random [direct]", "copy frame 0"}
     assert len(result["per_clip"]) == 2 and len(result["videos"]) == 1
     copy = result["per_model"]["copy frame 0"]
-    # the synthetic cube moves 1-2 px per frame: copying frame 0 is wrong by several pixels
-    assert copy["object_error_px"] > 2.0
+    # the validated tracker follows the synthetic cube: copying frame 0 shows it in every visible
+    # frame (found 1.0), several pixels from where it moved (1-2 px per frame)
+    assert copy["object_found"] == 1.0 and copy["centroid_error_px"] > 2.0
+    assert "ci95" in copy and "object_iou" in copy
     assert "| copy frame 0 |" in results_table(result)
 
 

@@ -45,7 +45,13 @@ def run(args) -> int:
     for emb, r in report["rollouts"].items():
         for name, m in r["per_model"].items():
             print(f"rollouts   {emb:>12}: {name:<28} PSNR {m['psnr_masked']:.2f} dB  SSIM {m['ssim_masked']:.3f}  "
-                  f"object err {m['object_error_px']:.2f} px")
+                  f"object found {_num(m['object_found'], 2)}  centroid err {_num(m['centroid_error_px'], 1)} px  "
+                  f"IoU {_num(m['object_iou'], 2)}")
     print(f"time {report['timings']['total_s']:.0f} s")
     print(f"report: {report['report_html']}")
     return 0
+
+
+def _num(value, digits: int) -> str:
+    """A score, or "n/a" where there is none (an object never found has no centroid error)."""
+    return "n/a" if value is None else f"{value:.{digits}f}"

@@ -47,6 +47,33 @@ AGENT_EXCLUDE_COVERAGE = 0.75
 CLIP_METRICS = ("detection_rate", "centroid_error_px", "iou", "psnr_masked", "ssim_masked")
 
 
+def tracker_inputs(stream, start: int, num_frames: int, height: int, width: int):
+    """What the tracker needs for one window of a simulated camera stream, at the model's
+    (height, width): truth object masks (pixels at least half object), robot pixels to exclude (at
+    least 3/4 robot) and the object's appearance from the episode's frame 0 and its mask (the SAM3
+    stand-in); None when the object is not in view at frame 0."""
+    cam = stream.camera
+    plan = resize_plan(cam.width, cam.height, width, height)
+    ids = stream.label_ids("object/")
+    span = range(start, start + num_frames)
+    obj = truth_object_masks(np.stack([np.isin(stream.segmentation[t], ids) for t in span]), height, width, plan)
+    exclude = truth_object_masks(np.stack([stream.agent_mask(t) for t in span]), height, width, plan,
+                                 coverage=AGENT_EXCLUDE_COVERAGE)
+    ref_mask = truth_object_masks(np.isin(stream.segmentation[0], ids)[None], height, width, plan)[0]
+    if not ref_mask.any():
+        return None
+    ref = resize_crop_rgb(np.asarray(stream.rgb[0]), *plan, width, height)
+    return obj, exclude, appearance_from_frame(ref, ref_mask)
+
+
+def track_scores(pred: np.ndarray, object_masks: np.ndarray, exclude: np.ndarray, appearance) -> dict:
+    """Tracker scores of one predicted (T, H, W, 3) clip on frames 1..T-1: detection rate, centroid
+    error (found frames only; NaN when never found) and mask IoU (0 where not found)."""
+    ts = score_track(track_object(pred, appearance, exclude=exclude), object_masks, frames=slice(1, None))
+    return {"object_found": ts.detection_rate, "centroid_error_px": ts.centroid_error_mean_px,
+            "object_iou": ts.iou_mean}
+
+
 def carry_clips(heldout: str | Path, height: int, width: int, start: int = 12, num_frames: int = 17,
                 max_clips: int | None = None) -> list[dict]:
     """The held-out windows with everything the evaluation needs (truth masks, appearance, controls)."""
@@ -58,20 +85,13 @@ def carry_clips(heldout: str | Path, height: int, width: int, start: int = 12, n
             continue
         w = data.window(index)
         stream = w["episode"].camera_stream(data.config.camera)
-        cam = stream.camera
-        plan = resize_plan(cam.width, cam.height, width, height)
-        ids = stream.label_ids("object/")
-        span = range(start, start + num_frames)
-        obj = truth_object_masks(np.stack([np.isin(stream.segmentation[t], ids) for t in span]), height, width, plan)
-        exclude = truth_object_masks(np.stack([stream.agent_mask(t) for t in span]), height, width, plan,
-                                     coverage=AGENT_EXCLUDE_COVERAGE)
-        ref_mask = truth_object_masks(np.isin(stream.segmentation[0], ids)[None], height, width, plan)[0]
-        if not ref_mask.any():
+        tracked = tracker_inputs(stream, start, num_frames, height, width)
+        if tracked is None:
             continue  # the object is not in view at the episode's start: no appearance to track
-        ref = resize_crop_rgb(np.asarray(stream.rgb[0]), *plan, width, height)
+        obj, exclude, appearance = tracked
         clips.append({"episode_id": eid, "rgb": w["rgb"], "control": w["control"],
                       "silhouette": silhouette_control(w["agent_mask"]), "agent_mask": w["agent_mask"],
-                      "object_masks": obj, "exclude": exclude, "appearance": appearance_from_frame(ref, ref_mask)})
+                      "object_masks": obj, "exclude": exclude, "appearance": appearance})
         if max_clips is not None and len(clips) >= max_clips:
             break
     if not clips:

@@ -1,5 +1,6 @@
-"""The demo models' held-out evaluation: agent-masked PSNR/SSIM and the cube's position error
-against the ground truth, beside the copy-the-first-frame baseline (docs/model.md has the numbers).
+"""The demo models' held-out evaluation: agent-masked PSNR/SSIM and the object as the validated
+tracker sees it (found, centroid error, mask IoU), beside the copy-the-first-frame baseline
+(docs/model.md has the numbers).
 """
 
 from __future__ import annotations
@@ -13,26 +14,19 @@ from tqdm import tqdm
 
 from contactflow.core.atomic import atomic_write_json
 from contactflow.core.errors import FileFormatError, ValidationError
+from contactflow.demo.carry import json_ready, track_scores, tracker_inputs
 from contactflow.metrics.masked import psnr_frames, ssim_frames
+from contactflow.metrics.stats import bootstrap_ci
 from contactflow.model.dataset import (
     ClipDataConfig,
     ContactFlowClipDataset,
-    resize_crop_mask,
-    resize_plan,
     silhouette_control,
     vae_fingerprint,
 )
 from contactflow.model.processor_contactflow import frames_to_unit
 
-
-def object_centroid_from_color(frame: np.ndarray, color: np.ndarray, tolerance: float = 60.0,
-                               min_pixels: int = 2) -> np.ndarray | None:
-    """(row, col) centroid of the pixels within ``tolerance`` (RGB L2) of ``color``, or None."""
-    dist = np.linalg.norm(frame.astype(np.float32) - color[None, None].astype(np.float32), axis=-1)
-    rows, cols = np.nonzero(dist < tolerance)
-    if rows.size < min_pixels:
-        return None
-    return np.array([rows.mean(), cols.mean()])
+CLIP_KEYS = ("psnr_masked", "ssim_masked", "object_found", "centroid_error_px", "object_iou")
+"""Per-clip scores of every row; higher is better except ``centroid_error_px``."""
 
 
 def evaluate_demo(models: dict, heldout: str | Path, start: int = 12, num_frames: int = 17, steps: int = 20,
@@ -62,10 +56,11 @@ def evaluate_demo(models: dict, heldout: str | Path, start: int = 12, num_frames
     Returns:
         ``{"per_model": {name: {"psnr_masked", "ssim_masked", "object_error_px", ...}},
         "per_clip": [...], "videos": {...}}``. PSNR/SSIM are computed outside the ground-truth
-        agent mask (robot pixels); the object error is the distance (pixels at the model's
-        resolution) between the cube's centroid in the ground truth (segmentation) and in the
-        prediction (pixels of the cube's frame-0 color); a frame where the prediction shows no
-        such pixels counts the cube as not moved (its frame-0 position).
+        agent mask (robot pixels); the object is followed by the validated tracker
+        (``metrics.object_track`` through :func:`contactflow.demo.carry.track_scores`): the
+        fraction of frames where it is found, its centroid error in pixels at the model's
+        resolution on the frames where it is found (NaN when never found: never replaced by
+        a guess), and the mask IoU.
     """
     reference = next(iter(models.values()))  # its preset sizes the clips, its VAE makes the reference row
     first = reference.preset
@@ -87,13 +82,7 @@ def evaluate_demo(models: dict, heldout: str | Path, start: int = 12, num_frames
             continue
         gt, agent, control = w["rgb"], w["agent_mask"], w["control"]
         stream = w["episode"].camera_stream(data.config.camera)
-        cam = stream.camera
-        rw, rh, left, top = resize_plan(cam.width, cam.height, first.width, first.height)
-        obj_ids = stream.label_ids("object/")
-        obj_masks = np.stack([resize_crop_mask(np.isin(stream.segmentation[t], obj_ids), rw, rh, left, top,
-                                               first.width, first.height)
-                              for t in range(w["start"], w["start"] + num_frames)])
-        color = gt[0][obj_masks[0]].mean(axis=0) if obj_masks[0].any() else None
+        tracked = tracker_inputs(stream, w["start"], num_frames, first.height, first.width)
         preds, statics = {}, {}
         sources = control_sources or {}
         for name, m in models.items():
@@ -114,19 +103,13 @@ def evaluate_demo(models: dict, heldout: str | Path, start: int = 12, num_frames
                 preds["VAE round trip"] = reference.render(reference.encode_video(clip.to(reference.device)), gt[0])[0]
         valid = ~agent[1:]
         row = {"episode_id": w["episode_id"], "start": w["start"]}
-        p0 = np.argwhere(obj_masks[0]).mean(axis=0) if obj_masks[0].any() else None
         for name, pred in preds.items():
             psnr = psnr_frames(pred[1:], gt[1:], valid)
             ssim = ssim_frames(pred[1:], gt[1:], valid)
-            errors = []
-            for t in range(1, num_frames):
-                if obj_masks[t].sum() < 2 or color is None:
-                    continue  # cube hidden (occluded by the gripper) in the ground truth
-                truth = np.argwhere(obj_masks[t]).mean(axis=0)
-                found = object_centroid_from_color(pred[t], color)
-                errors.append(float(np.linalg.norm((found if found is not None else p0) - truth)))
-            row[name] = {"psnr_masked": float(np.mean(psnr)), "ssim_masked": float(np.mean(ssim)),
-                         "object_error_px": float(np.mean(errors)) if errors else float("nan")}
+            nan = float("nan")
+            track = track_scores(pred, *tracked) if tracked is not None else \
+                {"object_found": nan, "centroid_error_px": nan, "object_iou": nan}
+            row[name] = {"psnr_masked": float(np.mean(psnr)), "ssim_masked": float(np.mean(ssim)), **track}
         per_clip.append(row)
         if n_clip < keep_videos:
             videos[w["episode_id"]] = {"gt": gt, "flow": w["flow"], "camera": w["camera"], **preds}
@@ -135,8 +118,10 @@ def evaluate_demo(models: dict, heldout: str | Path, start: int = 12, num_frames
                               f"none of {len(indices)} ({skipped[0]['reason'] if skipped else 'no such window'})")
     summary = {}
     for name in names:
-        vals = {k: np.array([r[name][k] for r in per_clip]) for k in ("psnr_masked", "ssim_masked", "object_error_px")}
-        summary[name] = {k: float(np.nanmean(v)) for k, v in vals.items()}
+        vals = {k: np.array([r[name][k] for r in per_clip], dtype=np.float64) for k in CLIP_KEYS}
+        summary[name] = {k: float(np.nanmean(v)) if np.isfinite(v).any() else float("nan") for k, v in vals.items()}
+        summary[name]["ci95"] = {k: bootstrap_ci(v[np.isfinite(v)]).to_dict() for k, v in vals.items()
+                                 if np.isfinite(v).sum() >= 2}
         summary[name]["clips"] = len(per_clip)
     return {"per_model": summary, "per_clip": per_clip, "videos": videos, "skipped": skipped,
             "settings": {"start": start, "num_frames": num_frames, "steps": steps, "seed": seed, "guidance": guidance,
@@ -146,10 +131,11 @@ def evaluate_demo(models: dict, heldout: str | Path, start: int = 12, num_frames
 
 def results_table(result: dict) -> str:
     """The per-model summary as a markdown table."""
-    lines = ["| model | PSNR, agent masked (dB) | SSIM, agent masked | cube position error (px, 64x64) |",
-             "|---|---|---|---|"]
+    lines = ["| model | PSNR, agent masked (dB) | SSIM, agent masked | object found (frames) | "
+             "centroid error (px, found frames) | object mask IoU |", "|---|---|---|---|---|---|"]
     for name, r in result["per_model"].items():
-        lines.append(f"| {name} | {r['psnr_masked']:.2f} | {r['ssim_masked']:.3f} | {r['object_error_px']:.2f} |")
+        lines.append(f"| {name} | {r['psnr_masked']:.2f} | {r['ssim_masked']:.3f} | {r['object_found']:.2f} | "
+                     f"{r['centroid_error_px']:.1f} | {r['object_iou']:.2f} |")
     return "\n".join(lines)
 
 
@@ -181,9 +167,8 @@ def write_heldout_results(result: dict, out: str | Path) -> Path:
         shown = {"gt": vids["gt"], **{k: v for k, v in vids.items() if k not in ("gt", "flow", "camera")}}
         save_strip(out / f"strip_{i}_{eid}.png", shown)
     names = list(result["per_model"])
-    result["wins"] = {f"{a} vs {b}": {k: wins(result, a, b, k, k != "object_error_px")
-                                      for k in ("psnr_masked", "ssim_masked", "object_error_px")}
+    result["wins"] = {f"{a} vs {b}": {k: wins(result, a, b, k, k != "centroid_error_px") for k in CLIP_KEYS}
                       for a in names for b in names if a != b}
-    atomic_write_json(out / "results.json", result)
+    atomic_write_json(out / "results.json", json_ready(result))
     (out / "results.md").write_text(results_table(result) + "\n")
     return out

@@ -23,6 +23,7 @@ from contactflow.core.atomic import atomic_write_json
 from contactflow.core.errors import FileFormatError, ValidationError
 from contactflow.core.viz import overlay
 from contactflow.data.lerobot import LeRobotWriter
+from contactflow.demo.carry import json_ready
 from contactflow.demo.config import DemoConfig
 from contactflow.demo.heldout import evaluate_demo
 from contactflow.demo.scenes import demo_sim_config
@@ -98,10 +99,20 @@ def extraction_table(scores: dict):
 
 
 def rollout_table(title: str, result: dict, note: str):
-    rows = [[name, _fmt(r["psnr_masked"], 2), _fmt(r["ssim_masked"], 3), _fmt(r["object_error_px"], 2), str(r["clips"])]
+    def with_ci(r, k, d):
+        ci = (r.get("ci95") or {}).get(k)
+        return _fmt(r[k], d) + (f" [{ci['ci_low']:.{d}f}, {ci['ci_high']:.{d}f}]" if ci else "")
+
+    rows = [[name, with_ci(r, "psnr_masked", 2), with_ci(r, "ssim_masked", 3), with_ci(r, "object_found", 2),
+             with_ci(r, "centroid_error_px", 1), with_ci(r, "object_iou", 2), str(r["clips"])]
             for name, r in result["per_model"].items()]
-    return SimpleTable(title, ["model", "PSNR, agent masked (dB)", "SSIM, agent masked", "object error (px)", "clips"],
-                       rows, note)
+    return SimpleTable(title, ["model", "PSNR, agent masked (dB)", "SSIM, agent masked", "object found (frames)",
+                               "centroid error (px, found frames)", "object mask IoU", "clips"], rows,
+                       note + " Object columns: the validated tracker (metrics.object_track; appearance from "
+                              "the real frame 0 and its mask): the fraction of frames where the object is found, "
+                              "its centroid error where found, and the mask IoU (0 where not found); [95% CI] "
+                              "over clips. The robot is absent from rollouts by design: the model imagines the "
+                              "scene, and every score leaves the robot's pixels out.")
 
 
 def _clip_entries(embodiment: str, result: dict, fps: float) -> list:
@@ -189,6 +200,7 @@ def run_demo(config: DemoConfig) -> dict:
                                f"{', '.join(config.embodiments)}; demo models trained on {train_emb} only. "
                                f"Total time {timings['total_s']:.0f} s."])
 
+    report = json_ready(report)  # an object never found has no centroid: null, not NaN
     atomic_write_json(out / "report.json", report)
     report["report_html"] = str(html)
     return report
