@@ -72,3 +72,14 @@ def test_plot_axis_ticks_enclose_every_value():
     for lo, hi in [(21.3, 44.2), (0.0, 15.0), (0.5012, 0.5199), (-3.0, 100.0)]:
         ticks = _nice_ticks(lo, hi)
         assert ticks[0] <= lo and ticks[-1] >= hi and len(ticks) >= 2
+
+
+def test_video_posters_show_the_last_frame_where_rollouts_differ(tmp_path):
+    from PIL import Image
+
+    frames = np.zeros((4, 16, 16, 3), np.uint8)
+    frames[-1] = 200  # only the last frame is bright
+    index = write_report(tmp_path / "rep", "demo", [], [ClipEntry("ep", {"prediction": frames}, {}, caption="")])
+    posters = re.findall(r'poster="([^"]+)"', index.read_text())
+    assert len(posters) == 1
+    assert np.asarray(Image.open(tmp_path / "rep" / posters[0]).convert("RGB")).mean() > 150

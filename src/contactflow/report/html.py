@@ -104,12 +104,15 @@ def _render_table(table) -> str:
 
 
 def _place_video(src, assets: Path, clip_slug: str, label: str, fps: float) -> tuple[str, str | None]:
-    """Put one video into assets/; returns (relative video path, relative poster path or None)."""
+    """Put one video into assets/; returns (relative video path, relative poster path or None).
+
+    The poster is the clip's last frame: every rollout starts from the same first frame, so a frame-0
+    poster would show identical pictures until played."""
     stem = f"{clip_slug}__{_slug(label)}"
     if isinstance(src, np.ndarray):
         frames = np.asarray(src)
         write_mp4(assets / f"{stem}.mp4", frames, fps)
-        write_png(assets / f"{stem}.png", frames[0])
+        write_png(assets / f"{stem}.png", frames[-1])  # the last frame: where rollouts differ most
         return f"assets/{stem}.mp4", f"assets/{stem}.png"
     path = Path(src)
     if not path.is_file():
