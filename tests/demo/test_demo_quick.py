@@ -20,15 +20,24 @@ def tiny_models(tmp_path_factory):
     return root
 
 
-def run(tmp_path, models, seed):
+def run(tmp_path, models, seed, extra_sections=None):
     cfg = DemoConfig(out=tmp_path / f"demo{seed}", quick=True, seed=seed, episodes_per_embodiment=1,
                      imagine_steps=2, videos=1, progress=False, models_dir=models, extraction_size=(96, 96))
-    return run_demo(cfg)
+    return run_demo(cfg, extra_sections=extra_sections)
 
 
 @pytest.mark.slow
 def test_quick_demo_report_comes_from_the_run(tmp_path, tiny_models):
-    a = run(tmp_path, tiny_models, seed=0)
+    seen = []
+
+    def section(out):  # how `contactflow demo` adds its verify section (cli/demo.py)
+        seen.append(out)
+        return ["<h2>extra section 42</h2>"], {"verify": {"panda": {"scenes": 1}}}
+
+    a = run(tmp_path, tiny_models, seed=0, extra_sections=section)
+    assert seen == [tmp_path / "demo0"]
+    assert "<h2>extra section 42</h2>" in (tmp_path / "demo0" / "report" / "index.html").read_text()
+    assert a["verify"] == {"panda": {"scenes": 1}} and "extra_sections_s" in a["timings"]
     b = run(tmp_path, tiny_models, seed=1)
     on_disk = json.loads((tmp_path / "demo0" / "report.json").read_text())
     assert on_disk["rollouts"].keys() == {"panda", "kuka_wsg50"}

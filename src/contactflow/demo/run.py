@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import shutil
 import time
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
@@ -46,7 +47,7 @@ def _prepare_out(out: Path) -> None:
         raise ValidationError("--out", "an empty folder or one written by a previous `contactflow demo`",
                               f"{out} holds other files")
     out.mkdir(parents=True, exist_ok=True)
-    for sub in ("data", "extraction", "report"):
+    for sub in ("data", "extraction", "report", "verify"):
         shutil.rmtree(out / sub, ignore_errors=True)
     (out / MARKER).write_text("written by contactflow demo\n")
 
@@ -135,8 +136,13 @@ def _clip_entries(embodiment: str, result: dict, fps: float) -> list:
     return entries
 
 
-def run_demo(config: DemoConfig) -> dict:
-    """Run the demo; returns the content of ``report.json``."""
+def run_demo(config: DemoConfig, extra_sections: Callable[[Path], tuple[list[str], dict]] | None = None) -> dict:
+    """Run the demo; returns the content of ``report.json``.
+
+    ``extra_sections(out)``, when given, runs after the rollouts and returns HTML sections for the
+    report (images under ``out/report/assets``) and entries for ``report.json``: how the command
+    adds the propose-imagine-verify-act section, which lives in a layer the demo does not import.
+    """
 
     torch.set_num_threads(max(1, min(2, torch.get_num_threads())))
     t_start = time.perf_counter()
@@ -195,7 +201,15 @@ def run_demo(config: DemoConfig) -> dict:
         "rollouts": rollouts,
         "timings": timings,
     }
+    sections, extra = [], {}
+    if extra_sections is not None:
+        t_extra = time.perf_counter()
+        sections, extra = extra_sections(out)
+        timings["extra_sections_s"] = time.perf_counter() - t_extra
+        timings["total_s"] = time.perf_counter() - t_start
+    report.update(extra)
     html = write_report(out / "report", "contactflow demo: contact flow in simulation", tables, clips,
+                        sections=sections,
                         notes=[f"Held-out scenes (seeds {report['settings']['seeds']}) on "
                                f"{', '.join(config.embodiments)}; demo models trained on {train_emb} only. "
                                f"Total time {timings['total_s']:.0f} s."])

@@ -131,6 +131,7 @@ def write_report(
     plots: list[LinePlot] = (),
     notes: list[str] = (),
     plot_metrics: tuple[str, ...] = ("psnr",),
+    sections: list[str] = (),
 ) -> Path:
     """Write ``out_dir/index.html`` and ``out_dir/assets/``.
 
@@ -141,6 +142,8 @@ def write_report(
         clips: one section per clip with its videos side by side and its per-frame plot.
         plots: extra plots shown after the tables.
         notes: paragraphs shown under the title (protocol, skipped metrics, ...).
+        sections: ready HTML fragments appended after the clips (built and escaped by their
+            writer, e.g. ``verify.report.verify_section_html``; their images in ``assets/``).
         plot_metrics: which of a clip's ``per_frame`` metrics get a per-frame plot (one plot each).
 
     Returns:
@@ -182,7 +185,8 @@ def write_report(
         section.append("</section>")
         body.append("".join(section))
     html = (f'<!DOCTYPE html><html lang="en"><head><meta charset="utf-8"><title>{escape(title)}</title>'
-            f"<style>{_CSS}</style><script>{_JS}</script></head><body>{''.join(body)}</body></html>\n")
+            f"<style>{_CSS}</style><script>{_JS}</script></head><body>{''.join(body)}{''.join(sections)}"
+            "</body></html>\n")
     index = out_dir / "index.html"
     index.write_text(html, encoding="utf-8")
     return index
