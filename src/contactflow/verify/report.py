@@ -107,8 +107,9 @@ def verify_section_html(results: dict, assets: str | Path, rel: str = "assets", 
                 chosen = " (executed by the loop)" if r[wm]["chosen"] else ""
                 real = "success" if r["real_success"] else "failure"
                 agree = "agrees" if r[wm]["accepted"] == r["real_success"] else "wrong"
-                desc = r["kind"] + (f" grasp {r['grasp_offset']} place {r['place_offset']}" if r["kind"] == "perturbed"
-                                    else "")
+                kind = "clean" if r["kind"] == "none" else r["kind"]  # failure mode "none" = the clean plan
+                desc = kind + (f" grasp {r['grasp_offset']} place {r['place_offset']}" if r["kind"] == "perturbed"
+                               else "")
                 rows.append(f"<tr><td class='l'>{escape(desc)}</td><td class='l'><div class='videos'>{''.join(cells)}"
                             f"</div></td><td class='l'>judge: <b>{verdict}</b>{chosen}<br>"
                             f"<small>{escape(r[wm]['reason'])}</small></td><td class='l'>real: <b>{real}</b> "
