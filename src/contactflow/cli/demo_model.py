@@ -143,15 +143,7 @@ def run_evaluate(args) -> int:
     C.int_in("--start", args.start, 0)
     C.int_in("--strips", args.strips, 0, 1000)
     torch.set_num_threads(args.threads)
-    models, sources = {}, {}
-    for spec in args.model:
-        if "=" not in spec:
-            raise ValidationError("--model", "NAME=DIR", repr(spec))
-        name, path = spec.split("=", 1)
-        if not name.strip() or name in models:
-            raise ValidationError("--model", "distinct, non-empty NAME=DIR names", repr(spec))
-        models[name] = ContactFlowWorldModel.from_pretrained(path)
-        sources[name] = checkpoint_control_source(Path(path))
+    models, sources = _load_models(args.model)
     result = evaluate_demo(models, args.heldout, start=args.start, steps=args.steps, guidance=args.guidance,
                            keep_videos=args.strips, decodes=tuple(args.decode or ("direct",)),
                            control_sources=sources, vae_reference=args.vae_reference,
@@ -166,15 +158,7 @@ def run_evaluate_carry(args) -> int:
     C.int_in("--size", args.size, 16, 1024)
     C.int_in("--batch", args.batch, 1, 1024)
     torch.set_num_threads(args.threads)
-    models, sources = {}, {}
-    for spec in args.model:
-        if "=" not in spec:
-            raise ValidationError("--model", "NAME=DIR", repr(spec))
-        name, path = spec.split("=", 1)
-        if not name.strip() or name in models:
-            raise ValidationError("--model", "distinct, non-empty NAME=DIR names", repr(spec))
-        models[name] = ContactFlowWorldModel.from_pretrained(path)
-        sources[name] = checkpoint_control_source(Path(path))
+    models, sources = _load_models(args.model)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     results, md = {}, []
@@ -196,3 +180,17 @@ def run_evaluate_carry(args) -> int:
         (out / "results.md").write_text("\n".join(md))
         print(md[-1], flush=True)
     return 0
+
+
+def _load_models(specs: list[str]) -> tuple[dict, dict]:
+    """``--model NAME=DIR`` flags -> (name -> ContactFlowWorldModel, name -> its control source)."""
+    models, sources = {}, {}
+    for spec in specs:
+        if "=" not in spec:
+            raise ValidationError("--model", "NAME=DIR", repr(spec))
+        name, path = spec.split("=", 1)
+        if not name.strip() or name in models:
+            raise ValidationError("--model", "distinct, non-empty NAME=DIR names", repr(spec))
+        models[name] = ContactFlowWorldModel.from_pretrained(path)
+        sources[name] = checkpoint_control_source(Path(path))
+    return models, sources

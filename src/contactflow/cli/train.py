@@ -16,9 +16,8 @@ from contactflow.cli.verbs import VERBS
 from contactflow.core.errors import FileFormatError, ValidationError
 from contactflow.core.locking import OutputLock
 from contactflow.data.readers.registry import open_dataset
-from contactflow.extract.robot.output import safe_name
 from contactflow.model.configuration_train import TrainConfig
-from contactflow.model.dataset import ContactFlowClipDataset, precompute_latents
+from contactflow.model.dataset import ContactFlowClipDataset, extraction_file, precompute_latents
 from contactflow.model.train import load_model, train
 
 
@@ -126,13 +125,7 @@ def _check_flows(config, allow_skips: bool):
     wanted = config.data.episodes
     if wanted is not None:
         ids = [ids[e] if isinstance(e, int) and 0 <= e < len(ids) else str(e) for e in wanted]
-
-    def has_flow(e: str) -> bool:
-        suffix = ".cflow.safetensors"
-        return any(p.is_file() for p in (flow_dir / "flows" / f"{safe_name(e)}{suffix}",
-                                         flow_dir / f"{safe_name(e)}{suffix}", flow_dir / f"{e}{suffix}"))
-
-    missing = [e for e in ids if not has_flow(e)]
+    missing = [e for e in ids if not extraction_file(flow_dir, e, "flow").is_file()]
     if missing and not allow_skips:
         raise ValidationError("--flow-dir", f"a contact flow for each of the {len(ids)} episodes",
                               f"{len(missing)} missing ({', '.join(missing[:5])}{' ...' if len(missing) > 5 else ''}; "

@@ -113,17 +113,10 @@ def run(args) -> int:
             time_limit_s=args.time_limit, checkpoint=None if not args.checkpoint else f"{args.checkpoint}.{emb}.json")
         results[emb]["model_name"] = model_name
     out = {"command": "contactflow verify", "model": model_name, "seeds": [seeds[0], seeds[-1]], "embodiments": results}
-    if args.out:
-        atomic_write_json(args.out, out)
-    if args.json:
-        print(json.dumps(out, indent=2))
-        return 0
-    _print(results, model_name, args.policy_eval, args.markdown)
-    return 0
+    return _emit(args, out)
 
 
 def _rejudge(args) -> int:
-
     judge = make_judge(args)
     results, model_name = {}, None
     for path in args.rejudge:
@@ -137,12 +130,17 @@ def _rejudge(args) -> int:
             model_name = results[emb]["model_name"] or model_name
     out = {"command": "contactflow verify --rejudge", "model": model_name, "sources": list(args.rejudge),
            "embodiments": results}
+    return _emit(args, out)
+
+
+def _emit(args, out: dict) -> int:
+    """Write ``out`` to ``--out``, then print it as JSON (``--json``) or as tables."""
     if args.out:
         atomic_write_json(args.out, out)
     if args.json:
         print(json.dumps(out, indent=2))
-        return 0
-    _print(results, model_name, args.policy_eval, args.markdown)
+    else:
+        _print(out["embodiments"], out["model"], args.policy_eval, args.markdown)
     return 0
 
 

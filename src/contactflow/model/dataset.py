@@ -53,6 +53,18 @@ __all__ = ["CONTROL_SOURCES", "ClipDataConfig", "ContactFlowClipDataset", "resiz
 logger = logging.getLogger(__name__)
 
 
+def extraction_file(flow_dir: str | Path, episode_id: str, kind: str) -> Path:
+    """An episode's file in an extraction output ``flow_dir`` (``kind`` "flow" or "masks"):
+    ``flows/<id>.cflow.safetensors`` / ``masks/<id>.agentmask.npz``, or the flow directly in the
+    folder; the expected ``flows/`` / ``masks/`` path when none exists."""
+    root, name = Path(flow_dir), safe_name(episode_id)
+    sub, suffix = ("flows", ".cflow.safetensors") if kind == "flow" else ("masks", ".agentmask.npz")
+    for path in (root / sub / f"{name}{suffix}", root / f"{name}{suffix}", root / f"{episode_id}{suffix}"):
+        if path.is_file():
+            return path
+    return root / sub / f"{name}{suffix}"
+
+
 @dataclass
 class ClipDataConfig:
     """Where clips come from and how they are cut.
@@ -206,14 +218,7 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
         return self._episodes[eid]
 
     def _extraction_file(self, episode_id: str, kind: str) -> Path:
-        """``flow_dir``'s file of an episode: ``flows/<id>.cflow.safetensors`` or ``masks/<id>.agentmask.npz``
-        of an extraction output, or ``<id>.cflow.safetensors`` directly in the folder."""
-        root, name = Path(self.config.flow_dir), safe_name(episode_id)
-        sub, suffix = ("flows", ".cflow.safetensors") if kind == "flow" else ("masks", ".agentmask.npz")
-        for path in (root / sub / f"{name}{suffix}", root / f"{name}{suffix}", root / f"{episode_id}{suffix}"):
-            if path.is_file():
-                return path
-        return root / sub / f"{name}{suffix}"
+        return extraction_file(self.config.flow_dir, episode_id, kind)
 
     def _agent_masks(self, episode, stream, frames) -> np.ndarray | None:
         """(T, H_src, W_src) bool actor masks of the window at the source resolution (the processor
