@@ -143,3 +143,16 @@ def test_lr_schedules_warm_up_then_hold_or_decay_to_the_floor():
     assert cos(55) == pytest.approx(0.6)  # half way: the mean of peak and floor
     with pytest.raises(Exception, match="lr_schedule"):
         TrainConfig(lr_schedule="linear")
+
+
+def test_object_weight_scales_only_the_objects_unmasked_pixels():
+    agent = torch.zeros(1, 5, 8, 8)
+    agent[:, :, 0, :] = 1.0
+    obj = torch.zeros(1, 5, 8, 8)
+    obj[:, :, :2, :2] = 1.0  # row 0 of it is under the agent
+    plain = pixel_weights(agent)
+    heavy = pixel_weights(agent, object_mask=obj, object_weight=5.0)
+    assert torch.all(heavy[:, :, 1, :2] == 5.0)  # object, not agent
+    assert torch.all(heavy[:, :, 0] == 0)  # agent stays out, object or not
+    assert torch.equal(heavy[:, :, 2:], plain[:, :, 2:])  # the rest unchanged
+    assert torch.equal(pixel_weights(agent, object_mask=obj, object_weight=1.0), plain)

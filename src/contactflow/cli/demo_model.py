@@ -22,7 +22,8 @@ from contactflow.core.atomic import atomic_write_json
 from contactflow.core.errors import ValidationError
 from contactflow.demo.carry import carry_clips, carry_table, evaluate_carry, json_ready
 from contactflow.demo.heldout import evaluate_demo, results_table, save_strip, write_heldout_results
-from contactflow.demo.scenes import generate_demo_data
+from contactflow.demo.scenes import FRAMINGS, generate_demo_data
+from contactflow.model.block_pca_vae import BlockPCAVAE, fit_block_pca
 from contactflow.model.checkpoint import checkpoint_control_source, package_model
 from contactflow.model.configuration_contactflow import DECODE_MODES
 from contactflow.model.train_vae import load_clips, set_latent_stats, train_autoencoder
@@ -40,10 +41,13 @@ def register(subparsers) -> None:
     g.add_argument("--first-seed", type=int, default=0)
     g.add_argument("--size", type=int, default=64, help="rendered width = height (default 64)")
     g.add_argument("--embodiment", default=None, help="robot (default: the simulator's, panda)")
+    g.add_argument("--framing", default="wide", choices=sorted(FRAMINGS),
+                   help="camera and placement of the scenes (default wide; see contactflow.demo.scenes.FRAMINGS)")
     g.add_argument("--no-progress", action="store_true")
     g.set_defaults(func=run_data)
 
-    v = sub.add_parser("vae", help="pretrain (or fine-tune the decoder of) the tiny preset's VAE")
+    v = sub.add_parser("vae", help="pretrain (or fine-tune the decoder of) the tiny preset's VAE; for tiny_pca, fit "
+                                   "its linear codec (principal components of pixel blocks)")
     v.add_argument("--data", required=True, help="LeRobot dataset directory")
     v.add_argument("--out", required=True, help="output checkpoint directory (full tiny world model)")
     v.add_argument("--preset", default="tiny")
@@ -105,7 +109,7 @@ def run_data(args) -> int:
     C.seed("--first-seed", args.first_seed)
     C.int_in("--size", args.size, 16, 1024)
     print(generate_demo_data(args.out, args.episodes, args.first_seed, progress=not args.no_progress,
-                             size=args.size, embodiment=args.embodiment))
+                             size=args.size, embodiment=args.embodiment, framing=args.framing))
     return 0
 
 
@@ -119,6 +123,11 @@ def run_vae(args) -> int:
         model = ContactFlowWorldModel.from_preset(args.preset, seed=args.seed)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if isinstance(model.vae, BlockPCAVAE):  # a linear codec: fitted by an SVD, nothing to train
+        fit = fit_block_pca(model.vae, clips, seed=args.seed)
+        model.save_pretrained(out, extra={"vae_fit": {**fit, "data": str(args.data), "episodes": len(clips)}})
+        print(json.dumps(fit))
+        return 0
     log = train_autoencoder(model.vae, clips, steps=args.steps, batch_size=args.batch_size, seed=args.seed,
                             learning_rate=args.lr, crop=args.crop, frames=args.frames, decoder_only=args.decoder_only,
                             time_limit_s=args.time_limit, log_path=out / "vae_log.jsonl", regions=regions,

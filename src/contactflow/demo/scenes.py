@@ -15,16 +15,31 @@ from pathlib import Path
 from tqdm import tqdm
 
 from contactflow.data.lerobot import LeRobotWriter
-from contactflow.sim.config import AppearanceRanges, CameraRanges, SimConfig
+from contactflow.core.errors import ValidationError
+from contactflow.sim.config import AppearanceRanges, CameraRanges, SimConfig, WorkspaceRanges
 from contactflow.sim.runner import simulate_episode
 
 
-def demo_sim_config(width: int = 64, height: int = 64, num_frames: int = 33):
-    """The SimConfig of the demo data (see the module docstring)."""
+FRAMINGS = {
+    # the first demo models' camera: the cube spans ~6 px of a 64x64 frame
+    "wide": (CameraRanges(distance=(0.7, 0.7), azimuth_deg=(0.0, 0.0), elevation_deg=(50.0, 50.0),
+                          fov_deg=(45.0, 45.0), target_jitter=0.0), WorkspaceRanges()),
+    # closer camera, cube and tray placed closer together so both stay in view: ~8 px cube at 64x64
+    "close": (CameraRanges(distance=(0.5, 0.5), azimuth_deg=(0.0, 0.0), elevation_deg=(50.0, 50.0),
+                           fov_deg=(45.0, 45.0), target_jitter=0.0),
+              WorkspaceRanges(object_y=(-0.15, 0.15), tray_y=(-0.2, 0.2), min_separation=0.2, tray_scale=0.35)),
+}
+"""Camera and placement of the demo scenes, by name."""
+
+
+def demo_sim_config(width: int = 64, height: int = 64, num_frames: int = 33, framing: str = "wide"):
+    """The SimConfig of the demo data (see the module docstring); ``framing``: a :data:`FRAMINGS` name."""
+    if framing not in FRAMINGS:
+        raise ValidationError("framing", f"one of {sorted(FRAMINGS)}", repr(framing))
+    camera, workspace = FRAMINGS[framing]
     return SimConfig(
         objects=("cube_small",), failure_rate=0.0, width=width, height=height, fps=8.0, num_frames=num_frames,
-        camera=CameraRanges(distance=(0.7, 0.7), azimuth_deg=(0.0, 0.0), elevation_deg=(50.0, 50.0),
-                            fov_deg=(45.0, 45.0), target_jitter=0.0),
+        camera=camera, workspace=workspace,
         appearance=AppearanceRanges(randomize_colors=True, object_saturation=(0.9, 1.0), object_value=(0.9, 1.0),
                                     table_gray=(0.6, 0.6), light_azimuth_deg=(45.0, 45.0),
                                     light_elevation_deg=(60.0, 60.0), ambient=(0.6, 0.6), diffuse=(0.45, 0.45),
@@ -33,13 +48,14 @@ def demo_sim_config(width: int = 64, height: int = 64, num_frames: int = 33):
 
 
 def generate_demo_data(out: str | Path, episodes: int, first_seed: int = 0, progress: bool = True,
-                       size: int = 64, embodiment: str | None = None) -> Path:
+                       size: int = 64, embodiment: str | None = None, framing: str = "wide") -> Path:
     """Simulate ``episodes`` demo episodes (seeds ``first_seed ..``) into a LeRobot dataset at ``out``.
 
     ``size``: rendered width = height (clips are resized to the model's size when read);
-    ``embodiment``: the robot (None: the SimConfig default, Panda).
+    ``embodiment``: the robot (None: the SimConfig default, Panda); ``framing``: camera and placement
+    (:data:`FRAMINGS`).
     """
-    config = demo_sim_config(width=size, height=size)
+    config = demo_sim_config(width=size, height=size, framing=framing)
     if embodiment is not None:
         config = replace(config, embodiment=embodiment)
     with LeRobotWriter(out, fps=config.fps, robot_type=config.embodiment) as writer:

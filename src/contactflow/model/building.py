@@ -7,8 +7,12 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+import torch
+
 from contactflow.core.errors import FileFormatError, ValidationError
 from contactflow.model import flow_matching as fm
+from contactflow.model.block_pca_vae import KIND as BLOCK_PCA
+from contactflow.model.block_pca_vae import BlockPCAVAE
 from contactflow.model.configuration_contactflow import ModelPreset
 from contactflow.model.controlnet import ContactFlowControlNet
 from contactflow.model.vace import ContactFlowVACEAdapter
@@ -53,9 +57,23 @@ def build_branch(preset: ModelPreset, transformer):
 
 
 def build_vae(preset: ModelPreset):
+    if preset.vae.get("kind") == BLOCK_PCA:
+        return BlockPCAVAE(**preset.vae)
     from diffusers import AutoencoderKLWan
 
     return AutoencoderKLWan(**preset.vae)
+
+
+def load_vae(path: Path):
+    """The VAE saved at ``path`` (``AutoencoderKLWan``, or the demo's :class:`BlockPCAVAE`), float32."""
+    from diffusers import AutoencoderKLWan
+
+    try:
+        name = json.loads((Path(path) / "config.json").read_text()).get("_class_name")
+    except (OSError, json.JSONDecodeError) as exc:
+        raise FileFormatError(Path(path) / "config.json", f"unreadable VAE config ({exc})") from exc
+    cls = BlockPCAVAE if name == BlockPCAVAE.__name__ else AutoencoderKLWan
+    return cls.from_pretrained(path, torch_dtype=torch.float32)
 
 
 def build_scheduler(preset: ModelPreset):

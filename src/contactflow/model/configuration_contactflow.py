@@ -67,7 +67,8 @@ class ModelPreset:
             the VACE context of a stock VACE checkpoint).
         conditioning: how the clean first-frame latent enters: ``"ti2v"``, ``"i2v"`` or ``"vace"``.
         transformer: kwargs of ``WanTransformer3DModel`` (``WanVACETransformer3DModel`` for vace).
-        vae: kwargs of ``AutoencoderKLWan``.
+        vae: kwargs of ``AutoencoderKLWan`` (with ``kind="block_pca"``: of the demo's linear
+            ``BlockPCAVAE``, ``model/block_pca_vae.py``).
         text_encoder: kwargs of a ``UMT5Config`` for a tiny text encoder built in code, or None to
             load ``text_encoder/`` + ``tokenizer/`` from the checkpoint directory.
         two_experts: Wan2.2-A14B style high-noise ``transformer`` and low-noise ``transformer_2``.
@@ -109,6 +110,7 @@ class ModelPreset:
 
     # named instances, filled below
     tiny: ClassVar[ModelPreset]
+    tiny_pca: ClassVar[ModelPreset]
     tiny_i2v: ClassVar[ModelPreset]
     tiny_vace: ClassVar[ModelPreset]
     wan22_ti2v_5b: ClassVar[ModelPreset]
@@ -232,6 +234,12 @@ ModelPreset.tiny = ModelPreset(
                             displacement_scale=50.0),
     num_frames=17, height=64, width=64, fps=8.0, max_text_len=16, flow_shift=1.0,
 )
+# the demo's linear codec (model/block_pca_vae.py): same latent grid, 32 principal components per block
+ModelPreset.tiny_pca = ModelPreset.tiny.replace(
+    name="tiny_pca", transformer=dict(_TINY_TRANSFORMER, in_channels=32, out_channels=32),
+    vae=dict(kind="block_pca", scale_factor_spatial=4, scale_factor_temporal=4, in_channels=3, z_dim=32,
+             latents_mean=[0.0] * 32, latents_std=[1.0] * 32),
+)
 ModelPreset.tiny_i2v = ModelPreset.tiny.replace(
     name="tiny_i2v", conditioning="i2v", transformer=dict(_TINY_TRANSFORMER, in_channels=36),
     two_experts=True, boundary_ratio=0.9,
@@ -295,7 +303,7 @@ ModelPreset.wan21_vace_14b = ModelPreset(
 )
 
 PRESETS: dict[str, ModelPreset] = {p.name: p for p in (
-    ModelPreset.tiny, ModelPreset.tiny_i2v, ModelPreset.tiny_vace,
+    ModelPreset.tiny, ModelPreset.tiny_pca, ModelPreset.tiny_i2v, ModelPreset.tiny_vace,
     ModelPreset.wan22_ti2v_5b, ModelPreset.wan22_i2v_a14b, ModelPreset.wan21_vace_14b)}
 
 

@@ -50,6 +50,9 @@ class TrainConfig:
         sigma_shift: timestep shift of the training noise levels.
         sigma_distribution: ``"uniform"`` or ``"logit_normal"``.
         loss_reduce: ``"mean"`` or ``"min"``: how pixel weights reduce to the latent grid.
+        object_weight: loss weight of the manipulated object's pixels (segmentation labels
+            ``object/``) relative to the rest of the scene; 1 = the paper's loss. The demo's object
+            is ~1% of the frame and is what the world model must carry.
         checkpoint_every: save a resumable checkpoint every n steps (0 = only at the end).
         keep_checkpoints: how many step checkpoints to keep.
         log_every: steps between loss-log lines.
@@ -96,6 +99,7 @@ class TrainConfig:
     sigma_shift: float = 1.0
     sigma_distribution: str = "uniform"
     loss_reduce: str = "mean"
+    object_weight: float = 1.0
     checkpoint_every: int = 500
     keep_checkpoints: int = 2
     log_every: int = 10
@@ -123,6 +127,8 @@ class TrainConfig:
             raise ValidationError("lr_schedule", f"one of {LR_SCHEDULES}", repr(self.lr_schedule))
         if not 0.0 <= self.min_lr_ratio <= 1.0:
             raise ValidationError("min_lr_ratio", "a fraction in [0, 1]", repr(self.min_lr_ratio))
+        if not (self.object_weight > 0 and self.object_weight < float("inf")):
+            raise ValidationError("object_weight", "a positive finite loss weight", repr(self.object_weight))
         if not 0.0 <= self.control_dropout < 1.0:
             raise ValidationError("control_dropout", "a probability in [0, 1)", repr(self.control_dropout))
         if self.log_with not in TRACKERS:

@@ -268,12 +268,16 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
         span = (c.num_frames - 1) * c.frame_stride + 1
         flow = self._flow(episode).crop(start, span).resample(c.frame_stride)
         w = self.processor.window(rgb, stream.camera, flow, agent)
+        objects = None  # the manipulated object's pixels (segmentation labels object/), for object_weight
+        if stream.segmentation is not None:
+            ids = stream.label_ids("object/")
+            objects = np.stack([w["plan"].mask(np.isin(stream.segmentation[t], ids)) for t in frames])
         if self._source_size is None:
             self._source_size = (stream.camera.width, stream.camera.height)
         if episode.robot is not None:
             self._embodiments.add(episode.robot.embodiment)
-        return {"rgb": w["rgb"], "control": w["control"], "agent_mask": w["agent_mask"], "camera": w["camera"],
-                "flow": flow, "prompt": episode.language or "", "episode_id": eid, "start": start, "episode": episode}
+        return {"rgb": w["rgb"], "control": w["control"], "agent_mask": w["agent_mask"], "object_mask": objects,
+                "camera": w["camera"], "flow": flow, "prompt": episode.language or "", "episode_id": eid, "start": start, "episode": episode}
 
     def checkpoint_processor(self) -> ContactFlowProcessor:
         """:attr:`processor` plus what the windows read so far say about the training inputs (source
@@ -293,7 +297,8 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
             values = control.transpose(1, 0, 2, 3).reshape(C, -1)[:, flat]
             # compact form: uint8 RGB, sparse control, bool mask (~0.3 MB per 17x64x64 window)
             w = {"rgb": full["rgb"], "control_index": flat, "control_values": values, "shape": (T, C, H, W),
-                 "agent_mask": full["agent_mask"], "prompt": full["prompt"], "episode_id": full["episode_id"],
+                 "agent_mask": full["agent_mask"], "object_mask": full["object_mask"], "prompt": full["prompt"],
+                 "episode_id": full["episode_id"],
                  "start": int(full["start"])}
             if self.config.cache_windows:
                 self._cache[index] = w
@@ -304,6 +309,8 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
             "video": self.processor.to_model(w["rgb"]),
             "control": control.reshape(C, T, H, W),
             "agent_mask": torch.from_numpy(w["agent_mask"].astype(np.float32)),
+            "object_mask": (torch.zeros(T, H, W) if w["object_mask"] is None
+                            else torch.from_numpy(w["object_mask"].astype(np.float32))),
             "prompt": w["prompt"], "episode_id": w["episode_id"], "start": w["start"],
         }
         if self._latents is not None:

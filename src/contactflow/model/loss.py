@@ -20,14 +20,20 @@ from contactflow.model.configuration_contactflow import check_clip_frames
 REDUCTIONS = ("mean", "min")
 
 
-def pixel_weights(agent_mask: torch.Tensor, control: torch.Tensor | None = None) -> torch.Tensor:
-    """(B, T, H, W) weights ``(1 - agent) * (w where a contact point exists else 1)``.
+def pixel_weights(agent_mask: torch.Tensor, control: torch.Tensor | None = None,
+                  object_mask: torch.Tensor | None = None, object_weight: float = 1.0) -> torch.Tensor:
+    """(B, T, H, W) weights ``(1 - agent) * (w where a contact point exists else 1)``, times
+    ``object_weight`` on the manipulated object's pixels.
 
     Args:
         agent_mask: (B, T, H, W) bool/float, 1 on the actor.
         control: optional (B, 7, T, H, W) control video; channel 6 is the confidence w (0 = no point).
+        object_mask: optional (B, T, H, W) bool/float, 1 on the manipulated object.
+        object_weight: loss weight of the object's pixels relative to the rest of the scene (1 = plain).
     """
     weights = 1.0 - agent_mask.float()
+    if object_mask is not None and object_weight != 1.0:
+        weights = weights * (1.0 + (float(object_weight) - 1.0) * object_mask.float())
     if control is not None:
         w = control[:, 6].float()
         weights = weights * torch.where(w > 0, w, torch.ones_like(w))

@@ -128,7 +128,8 @@ class TrainingModule(torch.nn.Module):
         return model.training_loss(latents, cond, control, batch["agent_mask"], self.text(batch["prompt"]),
                                    control_dropout=c.control_dropout if c.use_control else 0.0,
                                    sigma_shift=c.sigma_shift, sigma_distribution=c.sigma_distribution,
-                                   loss_reduce=c.loss_reduce)
+                                   loss_reduce=c.loss_reduce, object_mask=batch.get("object_mask"),
+                                   object_weight=c.object_weight)
 
 
 def load_model(config: TrainConfig) -> ContactFlowWorldModel:

@@ -30,6 +30,7 @@ from contactflow.model.building import (
     build_scheduler,
     build_transformer,
     build_vae,
+    load_vae,
     check_backbone,
     check_branch,
     count_parameters,
@@ -145,11 +146,7 @@ class ContactFlowWorldModel:
 
     @classmethod
     def _load(cls, preset: ModelPreset, backbone_dir: Path, branch_dir: Path | None, device, dtype):
-        from diffusers import (
-            AutoencoderKLWan,
-            WanTransformer3DModel,
-            WanVACETransformer3DModel,
-        )
+        from diffusers import WanTransformer3DModel, WanVACETransformer3DModel
 
         source = f"https://huggingface.co/{preset.hf_repo}" if preset.hf_repo else "`contactflow train`"
 
@@ -173,7 +170,7 @@ class ContactFlowWorldModel:
         if preset.two_experts:
             transformer_2 = tcls.from_pretrained(need("transformer_2"), torch_dtype=dtype)
             check_backbone(preset, transformer_2, backbone_dir / "transformer_2")
-        vae = AutoencoderKLWan.from_pretrained(need("vae"), torch_dtype=torch.float32)
+        vae = load_vae(need("vae"))
         if preset.text_encoder is None:
             from transformers import AutoTokenizer, UMT5EncoderModel
 
@@ -430,7 +427,8 @@ class ContactFlowWorldModel:
     def training_loss(self, latents: torch.Tensor, cond: dict[str, torch.Tensor], control: torch.Tensor,
                       agent_mask: torch.Tensor, text: torch.Tensor, control_dropout: float = 0.1,
                       sigma_shift: float = 1.0, sigma_distribution: str = "uniform",
-                      loss_reduce: str = "mean") -> dict[str, torch.Tensor]:
+                      loss_reduce: str = "mean", object_mask: torch.Tensor | None = None,
+                      object_weight: float = 1.0) -> dict[str, torch.Tensor]:
         """Masked flow-matching loss of one batch (uses the global torch RNG: resumable).
 
         Args:
@@ -440,6 +438,8 @@ class ContactFlowWorldModel:
                 ``control_dropout`` (classifier-free guidance on the control).
             agent_mask: (B, T, H, W) 1 on the actor (excluded from the loss).
             text: (B, L, text_dim) prompt states.
+            object_mask, object_weight: the manipulated object's (B, T, H, W) pixels weigh
+                ``object_weight`` in the loss (:func:`contactflow.model.loss.pixel_weights`).
 
         Returns:
             ``loss`` (scalar) and ``sigma`` (B,).
@@ -456,7 +456,8 @@ class ContactFlowWorldModel:
             keep = (torch.rand(B, device=latents.device) >= control_dropout).to(control.dtype)
             control = control * keep.view(B, 1, 1, 1, 1)
         pred = self.velocity(noisy, sigma, cond, text, control)
-        weights = latent_weights(pixel_weights(agent_mask, control), self.preset.vae_temporal,
+        weights = latent_weights(pixel_weights(agent_mask, control, object_mask, object_weight),
+                                 self.preset.vae_temporal,
                                  self.preset.vae_spatial, loss_reduce)
         return {"loss": masked_mse(pred, target, weights), "sigma": sigma}
 
