@@ -14,11 +14,10 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from contactflow.data.lerobot import LeRobotWriter
 from contactflow.core.errors import ValidationError
+from contactflow.data.lerobot import LeRobotWriter
 from contactflow.sim.config import AppearanceRanges, CameraRanges, SimConfig, WorkspaceRanges
 from contactflow.sim.runner import simulate_episode
-
 
 FRAMINGS = {
     # the first demo models' camera: the cube spans ~6 px of a 64x64 frame

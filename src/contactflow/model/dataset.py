@@ -277,7 +277,8 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
         if episode.robot is not None:
             self._embodiments.add(episode.robot.embodiment)
         return {"rgb": w["rgb"], "control": w["control"], "agent_mask": w["agent_mask"], "object_mask": objects,
-                "camera": w["camera"], "flow": flow, "prompt": episode.language or "", "episode_id": eid, "start": start, "episode": episode}
+                "camera": w["camera"], "flow": flow, "prompt": episode.language or "", "episode_id": eid,
+                "start": start, "episode": episode}
 
     def checkpoint_processor(self) -> ContactFlowProcessor:
         """:attr:`processor` plus what the windows read so far say about the training inputs (source

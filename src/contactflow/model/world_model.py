@@ -30,11 +30,11 @@ from contactflow.model.building import (
     build_scheduler,
     build_transformer,
     build_vae,
-    load_vae,
     check_backbone,
     check_branch,
     count_parameters,
     load_scheduler,
+    load_vae,
 )
 from contactflow.model.configuration_contactflow import ModelPreset, check_clip_size, get_preset
 from contactflow.model.controlnet import ContactFlowControlNet
