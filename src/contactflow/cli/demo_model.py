@@ -22,7 +22,7 @@ from contactflow.core.atomic import atomic_write_json
 from contactflow.core.errors import ValidationError
 from contactflow.demo.carry import carry_clips, carry_table, evaluate_carry, json_ready
 from contactflow.demo.heldout import evaluate_demo, results_table, save_strip, write_heldout_results
-from contactflow.demo.scenes import FRAMINGS, generate_demo_data
+from contactflow.demo.scenes import DEMO_FRAMING, FRAMINGS, generate_demo_data
 from contactflow.model.block_pca_vae import BlockPCAVAE, fit_block_pca
 from contactflow.model.checkpoint import checkpoint_control_source, package_model
 from contactflow.model.configuration_contactflow import DECODE_MODES
@@ -41,8 +41,9 @@ def register(subparsers) -> None:
     g.add_argument("--first-seed", type=int, default=0)
     g.add_argument("--size", type=int, default=64, help="rendered width = height (default 64)")
     g.add_argument("--embodiment", default=None, help="robot (default: the simulator's, panda)")
-    g.add_argument("--framing", default="wide", choices=sorted(FRAMINGS),
-                   help="camera and placement of the scenes (default wide; see contactflow.demo.scenes.FRAMINGS)")
+    g.add_argument("--framing", default=DEMO_FRAMING, choices=sorted(FRAMINGS),
+                   help=f"camera and placement of the scenes (default {DEMO_FRAMING}, the committed models'; see "
+                        "contactflow.demo.scenes.FRAMINGS)")
     g.add_argument("--no-progress", action="store_true")
     g.set_defaults(func=run_data)
 

@@ -16,7 +16,7 @@ from contactflow.cli import _checks as C
 from contactflow.cli.verbs import VERBS
 from contactflow.core.atomic import atomic_write_json
 from contactflow.demo.config import HELDOUT_SEED_BASE
-from contactflow.demo.scenes import demo_sim_config
+from contactflow.demo.scenes import DEMO_FRAMING, FRAMINGS, demo_sim_config
 from contactflow.model.configuration_contactflow import DECODE_MODES
 from contactflow.model.predictor import load_world_model
 from contactflow.verify.judges import ColorTrackJudge, GeminiJudge, OpenAICompatibleJudge
@@ -33,6 +33,8 @@ def register(subparsers) -> None:
     p.add_argument("--scenes", type=int, default=3, help="held-out simulated scenes per embodiment (default 3)")
     p.add_argument("--seed", type=int, default=0, help="first scene seed offset")
     p.add_argument("--embodiment", default="panda", nargs="+", help="one or more embodiments (panda kuka_wsg50)")
+    p.add_argument("--framing", default=DEMO_FRAMING, choices=sorted(FRAMINGS),
+                   help=f"camera and placement of the scenes (default {DEMO_FRAMING}: the committed demo models')")
     p.add_argument("--candidates", "-K", type=int, default=6,
                    help="K candidates per scene: the 4 strategies, then perturbed clean plans (default 6)")
     p.add_argument("--rounds", type=int, default=1, help="proposal rounds before giving up without acting")
@@ -104,7 +106,7 @@ def run(args) -> int:
     seeds = [HELDOUT_SEED_BASE + 500_000 + args.seed + i for i in range(args.scenes)]
     results = {}
     for emb in embodiments:
-        config = replace(demo_sim_config(), embodiment=emb)
+        config = replace(demo_sim_config(framing=args.framing), embodiment=emb)
         results[emb] = measure_verifier(
             model, config, seeds, judge=judge, steps=args.steps, num_candidates=args.candidates, rounds=args.rounds,
             threshold=args.threshold, decode=args.decode, guidance=args.guidance,
@@ -124,7 +126,7 @@ def _rejudge(args) -> int:
         per = data["embodiments"] if "embodiments" in data else {data["embodiment"]: data}
         model_name = data.get("model", model_name)
         for emb, meta in per.items():
-            results[emb] = rejudge_saved(meta, replace(demo_sim_config(), embodiment=emb), judge,
+            results[emb] = rejudge_saved(meta, replace(demo_sim_config(framing=args.framing), embodiment=emb), judge,
                                          progress=not args.no_progress)
             results[emb]["model_name"] = meta.get("model_name", model_name)
             model_name = results[emb]["model_name"] or model_name

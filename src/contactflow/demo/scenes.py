@@ -29,9 +29,11 @@ FRAMINGS = {
               WorkspaceRanges(object_y=(-0.15, 0.15), tray_y=(-0.2, 0.2), min_separation=0.2, tray_scale=0.35)),
 }
 """Camera and placement of the demo scenes, by name."""
+DEMO_FRAMING = "wide"
+"""The framing the committed demo models were trained on (``contactflow demo`` and ``verify`` default)."""
 
 
-def demo_sim_config(width: int = 64, height: int = 64, num_frames: int = 33, framing: str = "wide"):
+def demo_sim_config(width: int = 64, height: int = 64, num_frames: int = 33, framing: str = DEMO_FRAMING):
     """The SimConfig of the demo data (see the module docstring); ``framing``: a :data:`FRAMINGS` name."""
     if framing not in FRAMINGS:
         raise ValidationError("framing", f"one of {sorted(FRAMINGS)}", repr(framing))
@@ -47,7 +49,7 @@ def demo_sim_config(width: int = 64, height: int = 64, num_frames: int = 33, fra
 
 
 def generate_demo_data(out: str | Path, episodes: int, first_seed: int = 0, progress: bool = True,
-                       size: int = 64, embodiment: str | None = None, framing: str = "wide") -> Path:
+                       size: int = 64, embodiment: str | None = None, framing: str = DEMO_FRAMING) -> Path:
     """Simulate ``episodes`` demo episodes (seeds ``first_seed ..``) into a LeRobot dataset at ``out``.
 
     ``size``: rendered width = height (clips are resized to the model's size when read);
