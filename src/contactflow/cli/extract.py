@@ -1,8 +1,10 @@
-"""`contactflow extract`: robot contact-flow extraction over a dataset (parallel, resumable)."""
+"""`contactflow extract`: contact-flow extraction over a dataset (parallel, resumable): the robot
+pipeline, or the human one for TACO / OakInk2 (hand masks as the agent masks)."""
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from dataclasses import fields
@@ -10,8 +12,9 @@ from dataclasses import fields
 from contactflow.cli.dataset_args import add_dataset_arguments, options_from_args
 from contactflow.cli.verbs import VERBS
 from contactflow.core.errors import ValidationError
+from contactflow.extract.human.pipeline import HumanExtractionConfig
 from contactflow.extract.robot import RobotExtractionConfig
-from contactflow.extract.runner import ExtractJob, run_extraction
+from contactflow.extract.runner import ExtractJob, resolve_pipeline, run_extraction
 from contactflow.sim.noise import DEFAULT_NOISE, SensorNoise
 
 
@@ -19,10 +22,12 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "extract", help=VERBS["extract"],
         description="Run the robot contact-flow pipeline (paper Sec. 3.3.2) on every episode of a dataset "
-                    "(LeRobot with our sidecars, DROID, LIBERO: docs/readers.md). Resumable: rerun with --resume "
-                    "after an interruption.")
+                    "(LeRobot with our sidecars, DROID, LIBERO: docs/readers.md), or the human pipeline "
+                    "(Sec. 3.3.1: the dataset's MANO hands and object meshes; TACO, OakInk2: docs/human.md) on "
+                    "every camera view. Resumable: rerun with --resume after an interruption.")
     p.add_argument("--dataset", required=True,
-                   help="dataset: LeRobot folder, DROID raw folder, LIBERO .hdf5 (docs/readers.md)")
+                   help="dataset: LeRobot folder, DROID raw folder, LIBERO .hdf5, TACO or OakInk2 root "
+                        "(docs/readers.md, docs/human.md)")
     p.add_argument("--out", required=True, help="output folder (flows/, masks/, qc/, manifest.jsonl)")
     p.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
     p.add_argument("--ray-address", default=None,
@@ -50,6 +55,12 @@ def register(subparsers) -> None:
     p.add_argument("--depth", default="dataset", choices=("dataset", "sgbm", "foundationstereo"),
                    help="depth source: the dataset's own, or estimated from its stereo recordings (DROID raw)")
     p.add_argument("--depth-weights", default=None, help="FoundationStereo checkpoint (.pth, cfg.yaml beside it)")
+    h = p.add_argument_group("human demonstrations (docs/human.md)")
+    h.add_argument("--pipeline", default="auto", choices=("auto", "robot", "human"),
+                   help="auto: human for TACO / OakInk2 datasets, robot otherwise")
+    h.add_argument("--mano-dir", default=None,
+                   help="folder of MANO_RIGHT.pkl / MANO_LEFT.pkl (default $CONTACTFLOW_MANO_DIR)")
+    h.add_argument("--mesh-samples", type=int, default=4000, help="surface samples per object mesh (default 4000)")
     add_dataset_arguments(p)
     p.set_defaults(func=run)
 
@@ -60,7 +71,11 @@ def run(args: argparse.Namespace) -> int:
 
     job = ExtractJob(args.dataset, args.out, args.backends, RobotExtractionConfig(camera=args.camera),
                      args.score, args.nouns, options_from_args(args), args.depth, args.depth_weights,
-                     baselines=not args.no_baselines, noise=parse_noise(args.noise), limit=args.limit)
+                     baselines=not args.no_baselines, noise=parse_noise(args.noise), limit=args.limit,
+                     pipeline=args.pipeline)
+    if resolve_pipeline(job) == "human":
+        job = dataclasses.replace(job, config=None, pipeline="human", human=HumanExtractionConfig(
+            camera=args.camera, mano_dir=args.mano_dir, mesh_samples=args.mesh_samples))
     summary = run_extraction(job, workers=args.workers, ray_address=args.ray_address, resume=args.resume,
                              progress=not args.no_progress).to_dict()
     if args.json:

@@ -26,11 +26,13 @@ def register(subparsers) -> None:
                               description=__doc__)
     p.add_argument("config", help="preset name (tiny, wan22_ti2v_5b, ...) or a YAML/JSON TrainConfig file")
     p.add_argument("--data", action="append", default=None,
-                   help="dataset (LeRobot folder, DROID raw folder, LIBERO .hdf5; data.source); repeat to mix sources")
+                   help="dataset (LeRobot folder, DROID raw folder, LIBERO .hdf5, TACO / OakInk2 root; data.source); "
+                        "repeat to mix sources (the dataset flags below apply to the first)")
     p.add_argument("--flow-dir", action="append", default=None,
                    help="extraction output (contactflow extract --out: flows/, masks/; data.flow_dir); one per --data "
                         "when mixing ('none': that source's ground truth)")
-    p.add_argument("--mix", default=None, help="sampling weights of the --data sources, e.g. 0.7,0.3 (TrainConfig.mix)")
+    p.add_argument("--mix", default=None,
+                   help="sampling weights of the --data sources, one per --data, e.g. 0.7,0.3 (TrainConfig.mix)")
     p.add_argument("--no-agent-mask", action="store_true",
                    help="train without agent masks when the data has neither segmentation nor extraction masks")
     p.add_argument("--allow-skips", action="store_true",
@@ -91,6 +93,10 @@ def build_config(args):
             d["mix"] = [float(x) for x in args.mix.split(",")]
         except ValueError as exc:
             raise ValidationError("--mix", "comma-separated weights (0.7,0.3)", repr(args.mix)) from exc
+        sources = 1 + len(d.get("extra_sources") or [])
+        if len(d["mix"]) != sources:
+            raise ValidationError("--mix", f"one weight per --data source ({sources})",
+                                  f"{len(d['mix'])} weights ({args.mix})")
     if getattr(args, "no_agent_mask", False):
         d["data"]["no_agent_mask"] = True
     options = options_from_args(args)
@@ -108,35 +114,48 @@ def build_config(args):
     config = TrainConfig.from_dict(d)
     if not config.data.source:
         raise ValidationError("data.source", "a dataset (--data PATH)", "nothing")
-    if config.data.flow_dir:
-        config = _check_flows(config, getattr(args, "allow_skips", False))
-    return dataclasses.replace(config)
+    return _check_flows(config, getattr(args, "allow_skips", False))
 
 
 def _check_flows(config, allow_skips: bool):
-    """Check that every episode of ``data.source`` has a contact flow in ``data.flow_dir`` (an
+    """Check that every episode of each source with a ``flow_dir`` has a contact flow there (an
     extraction output folder with ``flows/``, or a folder of flows; the training dataset's own
-    lookup rule): missing ones are an error, or with ``--allow-skips`` left out and listed one by
-    one on stderr."""
-    flow_dir = Path(config.data.flow_dir)
+    lookup rule): missing ones are an error, or with ``--allow-skips`` left out of that source
+    and listed one by one on stderr."""
+    kept_per_source = []
+    for k, data in enumerate(config.source_configs()):
+        kept_per_source.append(_source_episodes(data, allow_skips, "--flow-dir" if k == 0 else
+                                                f"--flow-dir (source {k + 1}, {data.source})"))
+    first = kept_per_source[0]
+    data = dataclasses.replace(config.data, episodes=first) if first is not None else config.data
+    extra = [dict(src, episodes=kept) if kept is not None else src
+             for src, kept in zip(config.extra_sources, kept_per_source[1:])]
+    return dataclasses.replace(config, data=data, extra_sources=extra)
+
+
+def _source_episodes(data, allow_skips: bool, field: str) -> list[str] | None:
+    """The episodes of one source that have a flow when some do not (``--allow-skips``), else None
+    (keep the source's episode selection); raises when flows are missing without ``--allow-skips``."""
+    if not data.flow_dir:
+        return None
+    flow_dir = Path(data.flow_dir)
     if not flow_dir.is_dir():
-        raise FileFormatError(flow_dir, "--flow-dir: no such folder")
-    ids = [str(e) for e in open_dataset(config.data.source, **(config.data.dataset_options or {})).episode_ids]
-    wanted = config.data.episodes
+        raise FileFormatError(flow_dir, f"{field}: no such folder")
+    ids = [str(e) for e in open_dataset(data.source, **(data.dataset_options or {})).episode_ids]
+    wanted = data.episodes
     if wanted is not None:
         ids = [ids[e] if isinstance(e, int) and 0 <= e < len(ids) else str(e) for e in wanted]
     missing = [e for e in ids if not extraction_file(flow_dir, e, "flow").is_file()]
     if missing and not allow_skips:
-        raise ValidationError("--flow-dir", f"a contact flow for each of the {len(ids)} episodes",
+        raise ValidationError(field, f"a contact flow for each of the {len(ids)} episodes of {data.source}",
                               f"{len(missing)} missing ({', '.join(missing[:5])}{' ...' if len(missing) > 5 else ''}; "
                               "skipped by the extraction? pass --allow-skips to train without them)", flow_dir)
     for e in missing:
         print(f"train: skipped episode {e}: no contact flow in {flow_dir}", file=sys.stderr)
     kept = [e for e in ids if e not in missing]
     if not kept:
-        raise ValidationError("--flow-dir", "at least one episode with a contact flow", "none", flow_dir)
-    data = dataclasses.replace(config.data, episodes=kept if missing else config.data.episodes)
-    return dataclasses.replace(config, data=data)
+        raise ValidationError(field, "at least one episode with a contact flow", "none", flow_dir)
+    return kept if missing else None
 
 
 def run(args) -> int:

@@ -1,4 +1,10 @@
-"""Run robot extraction over a dataset: parallel (local processes or Ray tasks), resumable.
+"""Run contact-flow extraction over a dataset: parallel (local processes or Ray tasks), resumable.
+
+``ExtractJob.pipeline`` picks the pipeline: ``"robot"`` (Sec. 3.3.2, :mod:`contactflow.extract.robot`)
+or ``"human"`` (Sec. 3.3.1, :func:`contactflow.extract.human.pipeline.extract_human_episode` on
+the dataset's MANO hands and object meshes: TACO, OakInk2); ``"auto"`` is human for the human
+dataset formats (``registry.HUMAN_FORMATS``). Both write the same files per episode (flow, agent
+masks = the rendered robot or hands, QC).
 
 Every episode is one task: load it, run the pipeline, write its files atomically
 (``contactflow.extract.robot.output``), score it against the ground truth when asked, and
@@ -49,7 +55,9 @@ from contactflow.core.errors import (
 )
 from contactflow.core.locking import OutputLock
 from contactflow.core.workers import kill_workers, worker_initializer
-from contactflow.data.readers.registry import open_dataset
+from contactflow.data.readers.registry import HUMAN_FORMATS, detect_format, open_dataset
+from contactflow.extract.human.mano import load_mano
+from contactflow.extract.human.pipeline import HumanExtractionConfig, extract_human_episode
 from contactflow.extract.robot import EpisodeSkipped, RobotBackends, extract_robot_episode
 from contactflow.extract.robot.baseline import kinematics_only_flow
 from contactflow.extract.robot.output import write_outputs
@@ -62,6 +70,7 @@ MANIFEST = "manifest.jsonl"
 FINAL_STATUSES = ("done", "skipped", "rejected")
 RETRIED_REASONS = ("unreadable",)
 """Skip reasons that a resume retries (the input may have been repaired since)."""
+PIPELINES = ("auto", "robot", "human")
 
 
 @dataclass(frozen=True)
@@ -89,6 +98,9 @@ class ExtractJob:
         noise: sensor noise applied to each episode after loading (``sim.noise.SensorNoise``);
             the ground truth is unchanged. None: the recorded data as is.
         limit: only the first ``limit`` episodes of the dataset (None: all).
+        pipeline: ``"robot"``, ``"human"`` or ``"auto"`` (module docstring; :func:`resolve_pipeline`).
+        human: the human pipeline's settings (a ``HumanExtractionConfig``; None: defaults, MANO
+            from ``$CONTACTFLOW_MANO_DIR``).
     """
 
     dataset: str
@@ -103,6 +115,35 @@ class ExtractJob:
     baselines: bool = True
     noise: object = None
     limit: int | None = None
+    pipeline: str = "auto"
+    human: object = None
+
+    def __post_init__(self):
+        if self.pipeline not in PIPELINES:
+            raise ValidationError("pipeline", f"one of {PIPELINES}", repr(self.pipeline))
+
+
+def resolve_pipeline(job: ExtractJob) -> str:
+    """``"robot"`` or ``"human"``: ``job.pipeline``, or for ``"auto"`` human exactly when the
+    dataset's format (given in ``dataset_options`` or detected) is one of ``HUMAN_FORMATS``."""
+    if job.pipeline != "auto":
+        return job.pipeline
+    fmt = (job.dataset_options or {}).get("format") or "auto"
+    fmt = detect_format(job.dataset) if fmt == "auto" else fmt
+    return "human" if fmt in HUMAN_FORMATS else "robot"
+
+
+def check_human_job(job: ExtractJob) -> None:
+    """Refuse robot-only settings on the human pipeline and fail before any episode when the
+    MANO model is missing (``MissingWeightsError`` naming the folder and where to get it)."""
+    bad = [name for name, on in (("score", job.score), ("noise", job.noise is not None),
+                                 ("depth", job.depth != "dataset"), ("config", job.config is not None),
+                                 ("backends", job.backends != "oracle_masks")) if on]
+    if bad:
+        raise ValidationError(f"extract {', '.join(bad)}", "robot-pipeline settings only with the robot pipeline "
+                              "(human datasets have no ground-truth contact; hands and objects come from the "
+                              "dataset's MANO fits and meshes)", "given with the human pipeline", job.dataset)
+    load_mano("right", getattr(job.human, "mano_dir", None))
 
 
 def _backends_for(job: ExtractJob, spec, episode):
@@ -133,7 +174,7 @@ def _baseline_scores(job: ExtractJob, episode) -> dict:
 def extract_one(job: ExtractJob, index: int) -> dict:
     """Process one episode (runs in a worker); never raises for a bad episode. The record holds
     the SHA-256 of each output file (``checksums``)."""
-    rec = _extract_one(job, index)
+    rec = _extract_human_one(job, index) if resolve_pipeline(job) == "human" else _extract_one(job, index)
     try:
         rec["checksums"] = {k: file_sha256(p) for k, p in (rec.get("outputs") or {}).items()}
     except OSError as exc:  # an output vanished right after writing: the record must not claim it
@@ -215,6 +256,50 @@ def _extract_one(job: ExtractJob, index: int) -> dict:
                    traceback=traceback.format_exc(limit=5)[-2000:])
         if job.score and episode is not None and "contact_patch" in episode.ground_truth:
             rec["score"] = score_missed(episode.ground_truth["contact_patch"], reason="failed")
+        rec.setdefault("id", f"index-{index}")
+        logger.warning("episode %s failed: %s: %s", rec["id"], type(exc).__name__, exc)
+    rec["seconds"] = time.perf_counter() - t0
+    return rec
+
+
+def _extract_human_one(job: ExtractJob, index: int) -> dict:
+    """The human pipeline on one episode (one camera view of TACO / OakInk2); same record and files
+    as the robot path: ``done`` (flow, hand masks as agent masks, QC), ``rejected`` (the box check
+    failed: QC only), ``skipped`` (unreadable input, no hands, no objects), ``failed``."""
+    t0 = time.perf_counter()
+    rec: dict = {"index": int(index), "embodiment": "human", "backends": "dataset_hands"}
+    try:
+        ds = _dataset(job.dataset, job.dataset_options)
+        rec["id"] = ds.episode_ids[index]
+        try:
+            episode = ds.load_episode(index)
+        except ContactFlowError as exc:
+            return rec | {"status": "skipped", "reason": _skip_code(exc), "detail": str(exc),
+                          "seconds": time.perf_counter() - t0}
+        rec["task"] = episode.language or "human"
+        rec["frames"] = episode.num_frames
+        if not episode.hands or not episode.objects:
+            what = "hands" if not episode.hands else "objects"
+            return rec | {"status": "skipped", "reason": f"no_{what}",
+                          "detail": f"the episode has no {what} (MANO hands and object poses + meshes needed)",
+                          "seconds": time.perf_counter() - t0}
+        cfg = job.human or HumanExtractionConfig()
+        try:
+            res = extract_human_episode(episode, cfg, seed=index)
+        except FileFormatError as exc:  # a damaged video or mesh shows when it is read
+            return rec | {"status": "skipped", "reason": "unreadable", "detail": str(exc),
+                          "seconds": time.perf_counter() - t0}
+        res.qc["episode_id"] = episode.episode_id
+        res.qc["status"] = "done" if res.qc["accepted"] else "rejected"
+        if res.qc["accepted"]:
+            rec["outputs"] = write_outputs(job.out, episode.episode_id, res.flow, res.agent_masks, res.qc)
+        else:
+            rec["outputs"] = write_outputs(job.out, episode.episode_id, None, None, res.qc)
+            rec.update(reason="rejected_by_box_check", detail=json.dumps(res.qc.get("box_check"))[:500])
+        rec.update(status=res.qc["status"], points=res.qc["points"], contact_frames=res.qc["frames_with_contact"])
+    except Exception as exc:  # noqa: BLE001 - a bad episode must not stop the run; the record says why
+        rec.update(status="failed", reason=type(exc).__name__, detail=str(exc)[:500],
+                   traceback=traceback.format_exc(limit=5)[-2000:])
         rec.setdefault("id", f"index-{index}")
         logger.warning("episode %s failed: %s: %s", rec["id"], type(exc).__name__, exc)
     rec["seconds"] = time.perf_counter() - t0
@@ -353,6 +438,8 @@ def run_extraction(job: ExtractJob, workers: int = 1, ray_address: str | None = 
     if out.exists() and not out.is_dir():
         raise ValidationError("--out", "a folder (it is created when missing)", f"{out} is a file")
     ds = _dataset(job.dataset, job.dataset_options)  # an unreadable dataset fails before anything is written
+    if resolve_pipeline(job) == "human":
+        check_human_job(job)
     ids = ds.episode_ids[:job.limit] if job.limit else ds.episode_ids
     fingerprint = dataset_fingerprint(job.dataset, ids)
     with OutputLock(out, "--out"):

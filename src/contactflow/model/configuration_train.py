@@ -16,6 +16,8 @@ TRAINABLE = ("branch", "all")
 TRACKERS = ("tensorboard", "wandb", "none")
 PRECISIONS = ("no", "bf16", "fp16")
 LR_SCHEDULES = ("constant", "cosine")
+SOURCE_FIELDS = ("flow_dir", "episodes", "dataset_options", "camera", "ground_truth_key", "latents_dir")
+"""ClipDataConfig fields that belong to one dataset: an extra source does not inherit them from ``data``."""
 
 
 @dataclass
@@ -70,9 +72,12 @@ class TrainConfig:
         validation_clips: at most this many validation windows.
         validation_steps: sampler steps of the validation rollouts (few: a progress signal, not a score).
         extra_sources: more training sources mixed with ``data``: each a dict of ``data`` fields
-            that differ (``source``, ``flow_dir``, ``dataset_options``, ``no_agent_mask`` ...);
-            clip size and stride settings are ``data``'s. E.g. a human-demonstration dataset
-            with its extraction output beside a robot dataset (the paper's all-mix).
+            (``source`` required). The fields that describe one dataset (``SOURCE_FIELDS``:
+            ``flow_dir``, ``episodes``, ``dataset_options``, ``camera``, ``ground_truth_key``,
+            ``latents_dir``) are the source's own (default: none, all, detected, the first static
+            camera ...); every other field (clip size, strides, ``no_agent_mask`` ...) is ``data``'s
+            unless the source sets it. E.g. a human-demonstration dataset with its extraction
+            output beside a robot dataset (the paper's all-mix). :meth:`source_configs`.
         mix: sampling weights, ``data`` first then ``extra_sources`` (normalized; None: equal).
     """
 
@@ -140,9 +145,16 @@ class TrainConfig:
             bad = sorted(set(src) - allowed) if isinstance(src, dict) else ["(not a mapping)"]
             if bad:
                 raise ValidationError(f"extra_sources[{i}]", f"ClipDataConfig fields {sorted(allowed)}", f"{bad}")
-        if self.mix is not None and len(self.mix) != 1 + len(self.extra_sources):
-            raise ValidationError("mix", f"{1 + len(self.extra_sources)} weights (data, then each extra source)",
-                                  f"{len(self.mix)}")
+            if not src.get("source"):
+                raise ValidationError(f"extra_sources[{i}].source", "a dataset path", repr(src.get("source")))
+        if self.mix is not None:
+            if len(self.mix) != 1 + len(self.extra_sources):
+                raise ValidationError("mix", f"{1 + len(self.extra_sources)} weights, one per data source (data, "
+                                      "then each of extra_sources; --data A --data B --mix 0.7,0.3)",
+                                      f"{len(self.mix)} weights {list(self.mix)}")
+            if not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x >= 0
+                       for x in self.mix) or sum(self.mix) <= 0:
+                raise ValidationError("mix", "non-negative finite weights with a positive sum", f"{list(self.mix)}")
         for name in ("max_steps", "batch_size", "gradient_accumulation"):
             if int(getattr(self, name)) < 1:
                 raise ValidationError(name, "a positive integer", repr(getattr(self, name)))
@@ -171,6 +183,20 @@ class TrainConfig:
             return {}
         return {"num_frames": p.num_frames, "height": p.height, "width": p.width, "frame_stride": None,
                 "target_fps": p.fps}
+
+    def source_configs(self) -> list[ClipDataConfig]:
+        """The clip configuration of every training source: ``data``, then each of
+        ``extra_sources`` (``data``'s settings except its ``SOURCE_FIELDS``, overridden by the
+        source's own fields)."""
+        defaults = ClipDataConfig()
+        own = {name: getattr(defaults, name) for name in SOURCE_FIELDS}
+        return [self.data, *(dataclasses.replace(self.data, **{**own, **src}) for src in self.extra_sources)]
+
+    def mix_weights(self) -> list[float]:
+        """The sampling weight of each source, normalized (``mix``, or equal weights)."""
+        w = [float(x) for x in (self.mix or [1.0] * (1 + len(self.extra_sources)))]
+        total = sum(w)
+        return [x / total for x in w]
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

@@ -206,6 +206,8 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
         self.processor = data_processor(config, fps if fps > 0 else 8.0)
         self._source_size: tuple[int, int] | None = None
         self._embodiments: set[str] = set()
+        self.mask_sources: dict[str, int] = {}
+        """Where the agent masks of the windows prepared so far came from -> window count."""
 
     def __len__(self) -> int:
         return len(self.windows)
@@ -225,9 +227,11 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
         cuts them): segmentation, else extraction masks, None with ``no_agent_mask``, else an error."""
         c = self.config
         if stream.segmentation is not None:
+            self._count_masks("segmentation")
             return np.stack([stream.agent_mask(t) for t in frames])
         path = self._extraction_file(episode.episode_id, "masks") if c.flow_dir is not None else None
         if path is not None and path.is_file():
+            self._count_masks("extraction masks")
             if episode.episode_id not in self._masks:
                 self._masks = {episode.episode_id: load_agent_masks(path)}
             masks = self._masks[episode.episode_id]
@@ -237,12 +241,16 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
                                       f"shape {masks.shape}", path)
             return np.stack([masks[t] for t in frames])
         if c.no_agent_mask:
+            self._count_masks("none (--no-agent-mask: unmasked loss)")
             return None
         raise ValidationError(
             f"agent masks of episode {episode.episode_id}",
             "the dataset's segmentation, or the extraction's masks/<id>.agentmask.npz in data.flow_dir "
             "(contactflow extract --out DIR; train --flow-dir DIR), or --no-agent-mask to train unmasked",
             "neither" if path is None else f"no segmentation and no {path}", self.config.source)
+
+    def _count_masks(self, origin: str) -> None:
+        self.mask_sources[origin] = self.mask_sources.get(origin, 0) + 1
 
     def _flow(self, episode):
         c = self.config
@@ -276,6 +284,8 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
             self._source_size = (stream.camera.width, stream.camera.height)
         if episode.robot is not None:
             self._embodiments.add(episode.robot.embodiment)
+        elif episode.hands:
+            self._embodiments.add("human")
         return {"rgb": w["rgb"], "control": w["control"], "agent_mask": w["agent_mask"], "object_mask": objects,
                 "camera": w["camera"], "flow": flow, "prompt": episode.language or "", "episode_id": eid,
                 "start": start, "episode": episode}
@@ -392,8 +402,11 @@ class MixedClipDataset(torch.utils.data.ConcatDataset):
         return self.sources[0].processor
 
     def checkpoint_processor(self) -> ContactFlowProcessor:
-        """The first source's checkpoint processor (see :meth:`ContactFlowClipDataset.checkpoint_processor`)."""
-        return self.sources[0].checkpoint_processor()
+        """The first source's checkpoint processor (see :meth:`ContactFlowClipDataset.checkpoint_processor`)
+        with the embodiments of every source (``"human"`` for hand demonstrations)."""
+        first = self.sources[0].checkpoint_processor()
+        seen = {e for ds in self.sources for e in ds.checkpoint_processor().config.train_embodiments}
+        return data_processor(self.config, first.config.fps, first.config.train_source_size, tuple(sorted(seen)))
 
     def warm(self, progress: bool = False) -> None:
         for ds in self.sources:

@@ -10,7 +10,6 @@ dropout) comes from the restored global RNG.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import logging
 import math
@@ -286,7 +285,21 @@ def clip_summary(dataset, preset_name: str) -> list[str]:
     lines = [f"train: preset {preset_name}, clips {c.num_frames}x{c.height}x{c.width}, frame stride {c.frame_stride} "
              f"({rate}), {len(dataset)} windows from {len(dataset.episode_ids)} episodes of {c.source}"]
     for src, w in zip(getattr(dataset, "sources", []), getattr(dataset, "weights", [])):
-        lines.append(f"train: source {src.config.source}: weight {w:.3f}, {len(src)} windows")
+        sc = src.config
+        flows = f"flows from {sc.flow_dir}" if sc.flow_dir else f"ground truth '{sc.ground_truth_key}'"
+        lines.append(f"train: source {sc.source}: weight {w:.3f}, {len(src)} windows from {len(src.episode_ids)} "
+                     f"episodes, {flows}")
+    return lines
+
+
+def mask_summary(dataset) -> list[str]:
+    """Where each source's agent masks came from, over the windows prepared so far (after ``warm``)."""
+    lines = []
+    for src in getattr(dataset, "sources", [dataset]):
+        counts = getattr(src, "mask_sources", {})
+        if counts:
+            said = ", ".join(f"{k} ({n} windows)" for k, n in sorted(counts.items()))
+            lines.append(f"train: agent masks of {src.config.source}: {said}")
     return lines
 
 
@@ -340,14 +353,19 @@ def train(config: TrainConfig, progress: bool = True, on_start=None) -> dict:
     if config.extra_sources:
         if d.latents_dir is not None:
             raise ValidationError("data.latents_dir", "none when mixing data sources", repr(d.latents_dir))
-        extra = [ContactFlowClipDataset(dataclasses.replace(d, **src)) for src in config.extra_sources]
-        dataset = MixedClipDataset([dataset, *extra], config.mix or [1.0] * (1 + len(extra)))
+        extra = [ContactFlowClipDataset(c) for c in config.source_configs()[1:]]
+        dataset = MixedClipDataset([dataset, *extra], config.mix_weights())
     if accelerator.is_main_process:
         for line in clip_summary(dataset, preset.name):
             logger.info(line)
             if on_start is not None:
                 on_start(line)
     dataset.warm(progress=progress and accelerator.is_main_process)
+    if accelerator.is_main_process:
+        for line in mask_summary(dataset):
+            logger.info(line)
+            if on_start is not None:
+                on_start(line)
     sampler = (WeightedEpochSampler([len(x) for x in dataset.sources], dataset.weights, config.seed)
                if isinstance(dataset, MixedClipDataset) else EpochSampler(len(dataset), config.seed))
     loader = torch.utils.data.DataLoader(dataset, batch_size=config.batch_size, sampler=sampler, collate_fn=collate,

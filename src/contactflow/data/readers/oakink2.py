@@ -146,3 +146,85 @@ def read_oakink2(root: str | Path, seq_token: str, cameras: list[str] | None = N
                   "mano_fix_left_shapedirs": True,
                   "cameras_without_images": no_images},
     )
+
+
+def is_oakink2_root(path: str | Path) -> bool:
+    """An OakInk2 root: a folder holding ``anno_preview/`` with ``<seq_token>.pkl`` files."""
+    d = Path(path) / "anno_preview"
+    return d.is_dir() and any(p.suffix == ".pkl" for p in d.iterdir())
+
+
+class OakInk2Dataset:
+    """An OakInk2 root as a dataset of views: one episode per (sequence, camera with images).
+
+    Sequences are the ``anno_preview/<seq_token>.pkl`` files; the views of a sequence are the
+    camera folders ``data/<seq_token>/<camera>/`` (each view is a separate sample, as in the
+    paper), id ``oakink2/<seq_token>/<camera>``, holding only that camera. Sequences without an
+    image folder are listed in ``sequences_without_images``. A view whose camera is not in the
+    annotation, or whose images do not cover the annotated frames, fails when loaded, naming it.
+    """
+
+    fps = OAKINK2_FPS
+
+    def __init__(self, root: str | Path):
+        self.root = Path(root)
+        if not is_oakink2_root(self.root):
+            raise FileFormatError(self.root, "not an OakInk2 root (expected anno_preview/<seq_token>.pkl files)")
+        self._views: list[tuple[str, str]] = []
+        self.sequences_without_images: list[str] = []
+        for anno in sorted(p for p in (self.root / "anno_preview").iterdir() if p.suffix == ".pkl"):
+            d = self.root / "data" / anno.stem
+            cams = sorted(p.name for p in d.iterdir() if p.is_dir()) if d.is_dir() else []
+            if not cams:
+                self.sequences_without_images.append(anno.stem)
+            self._views.extend((anno.stem, cam) for cam in cams)
+        if not self._views:
+            raise FileFormatError(self.root / "data", "no OakInk2 sequence with images "
+                                                      "(data/<seq_token>/<camera>/<frame id>.png)")
+        self._ids = [f"oakink2/{s}/{c}" for s, c in self._views]
+        self._lengths: dict[str, int] = {}
+
+    def __len__(self) -> int:
+        return len(self._views)
+
+    @property
+    def episode_ids(self) -> list[str]:
+        return list(self._ids)
+
+    def __iter__(self):
+        for i in range(len(self)):
+            yield self.load_episode(i)
+
+    def _view(self, index_or_id: int | str) -> tuple[str, str]:
+        if isinstance(index_or_id, str):
+            if index_or_id not in self._ids:
+                raise ValidationError("episode", f"one of {len(self._ids)} OakInk2 view ids", repr(index_or_id),
+                                      self.root)
+            return self._views[self._ids.index(index_or_id)]
+        return self._views[int(index_or_id)]
+
+    def episode_length(self, index_or_id: int | str) -> int:
+        """Frames of a view: the annotation's ``frame_id_list`` (no image decoded)."""
+        seq, _ = self._view(index_or_id)
+        if seq not in self._lengths:
+            path = self.root / "anno_preview" / f"{seq}.pkl"
+            anno = load_pickle(path)
+            try:
+                self._lengths[seq] = len(anno.get("frame_id_list", anno["mocap_frame_id_list"]))
+            except (KeyError, TypeError, AttributeError) as exc:
+                raise FileFormatError(path, f"not an OakInk2 preview annotation (missing {exc})") from exc
+        return self._lengths[seq]
+
+    def load_episode(self, index_or_id: int | str) -> Episode:
+        """One view: :func:`read_oakink2` with only this camera."""
+        seq, cam = self._view(index_or_id)
+        ep = read_oakink2(self.root, seq, cameras=[cam])
+        if cam not in ep.cameras:
+            raise FileFormatError(self.root / "data" / seq / cam,
+                                  "images missing for some annotated frames (frame_id_list)")
+        ep.episode_id = f"oakink2/{seq}/{cam}"
+        ep.metadata["camera"] = cam
+        return ep
+
+    def __repr__(self) -> str:
+        return f"OakInk2Dataset({str(self.root)!r}, {len(self)} views)"

@@ -20,10 +20,15 @@ from contactflow.data.readers.droid import (
     is_droid_lerobot,
 )
 from contactflow.data.readers.libero import LiberoDataset, is_libero_file
+from contactflow.data.readers.oakink2 import OakInk2Dataset, is_oakink2_root
+from contactflow.data.readers.taco import TacoDataset, is_taco_root
 from contactflow.data.sidecar import read_json
 
-FORMATS = ("auto", "lerobot", "contactflow", "droid_lerobot", "droid_raw", "libero")
+FORMATS = ("auto", "lerobot", "contactflow", "droid_lerobot", "droid_raw", "libero", "taco", "oakink2")
 """``contactflow`` is a LeRobot v3.0 dataset with our sidecars (read by the same class)."""
+
+HUMAN_FORMATS = ("taco", "oakink2")
+"""Human-demonstration datasets (episodes with hands, no robot): one episode per camera view."""
 
 
 def detect_format(path: str | Path) -> str:
@@ -32,7 +37,8 @@ def detect_format(path: str | Path) -> str:
     Rules: a folder with ``meta/info.json`` is LeRobot (``droid_lerobot`` when its features are
     DROID's own columns, ``contactflow`` when it has our sidecar index); a folder holding
     ``trajectory.h5`` next to ``metadata_<id>.json`` (itself or below) is raw DROID; an HDF5 file
-    with ``/data/demo_<i>`` groups, or a folder of them, is LIBERO.
+    with ``/data/demo_<i>`` groups, or a folder of them, is LIBERO; a folder with ``Hand_Poses/``
+    and ``Allocentric_Camera_Parameters/`` is TACO; one with ``anno_preview/*.pkl`` is OakInk2.
     """
     path = Path(path)
     if not path.exists():
@@ -48,13 +54,18 @@ def detect_format(path: str | Path) -> str:
         return "contactflow" if (path / "contactflow" / "dataset.json").is_file() else "lerobot"
     if (path / "trajectory.h5").is_file():
         return "droid_raw"
+    if is_taco_root(path):
+        return "taco"
+    if is_oakink2_root(path):
+        return "oakink2"
     hdf5 = sorted(p for p in path.iterdir() if p.suffix in (".hdf5", ".h5"))
     if hdf5 and all(is_libero_file(p) for p in hdf5):
         return "libero"
     if find_episode_folders(path):
         return "droid_raw"
     raise FileFormatError(path, "not a recognized dataset folder (LeRobot meta/info.json, DROID "
-                                "trajectory.h5 + metadata_<id>.json, or LIBERO .hdf5 files)")
+                                "trajectory.h5 + metadata_<id>.json, LIBERO .hdf5 files, TACO Hand_Poses/ + "
+                                "Allocentric_Camera_Parameters/, or OakInk2 anno_preview/)")
 
 
 IMAGE_TRANSFORMS = {"none": lambda a: a, "vflip": lambda a: a[::-1], "hflip": lambda a: a[:, ::-1],
@@ -76,10 +87,11 @@ def open_dataset(path: str | Path, format: str | None = "auto", *, calibration=N
         image_transform: one of ``IMAGE_TRANSFORMS`` applied to every frame (e.g. ``"hflip"`` for
             LIBERO ports rotated by 180 degrees, docs/readers.md); None / ``"none"`` keeps them.
         **options: further reader options: for DROID ``config=DroidConfig(...)``; for LIBERO
-            ``open_width=``.
+            ``open_width=``; for TACO ``triplets=``, ``object_model_dir=``.
 
     Returns:
-        ``LeRobotDataset``, ``DroidLeRobotDataset``, ``DroidRawDataset`` or ``LiberoDataset``
+        ``LeRobotDataset``, ``DroidLeRobotDataset``, ``DroidRawDataset``, ``LiberoDataset``,
+        ``TacoDataset`` or ``OakInk2Dataset`` (one episode per camera view)
         (wrapped in ``TransformedDataset`` when ``image_transform`` is given). Every reader has
         ``len``, ``episode_ids`` and ``load_episode``; ``episode_length(ds, key)`` gives a
         length without decoding frames.
@@ -117,6 +129,10 @@ def _open(path, fmt: str, calibration, extrinsics, options: dict):
         return DroidLeRobotDataset(path, **options)
     if fmt == "droid_raw":
         return DroidRawDataset(path, **options)
+    if fmt == "taco":
+        return TacoDataset(path, **options)
+    if fmt == "oakink2":
+        return OakInk2Dataset(path, **options)
     return LiberoDataset(path, **options)
 
 

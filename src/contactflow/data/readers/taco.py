@@ -161,3 +161,107 @@ def read_taco(root: str | Path, triplet: str, sequence: str, cameras: list[str] 
                   "cameras_without_video": skipped,
                   "object_ids": {n: Path(o.mesh_path).stem if o.mesh_path else None for n, o in objects.items()}},
     )
+
+
+def is_taco_root(path: str | Path) -> bool:
+    """A TACO root: a folder holding ``Hand_Poses/`` and ``Allocentric_Camera_Parameters/``."""
+    path = Path(path)
+    return (path / "Hand_Poses").is_dir() and (path / "Allocentric_Camera_Parameters").is_dir()
+
+
+class TacoDataset:
+    """A TACO root as a dataset of views: one episode per (sequence, allocentric camera).
+
+    The paper treats every view of a human demonstration as a separate sample, so each camera
+    that has a calibration and a video is its own episode, id ``taco/<triplet>/<sequence>/<serial>``
+    (e.g. ``taco/(stir, spoon, bowl)/20231105_019/22070938``), holding only that camera.
+    Sequences are the ``Hand_Poses/<triplet>/<sequence>/`` folders (``triplets``: only these).
+    Views without a video are left out and listed in ``views_without_video``.
+    """
+
+    fps = TACO_FPS
+
+    def __init__(self, root: str | Path, triplets: list[str] | None = None,
+                 object_model_dir: str | Path | None = None):
+        self.root = Path(root)
+        if not is_taco_root(self.root):
+            raise FileFormatError(self.root, "not a TACO root (expected Hand_Poses/ and "
+                                             "Allocentric_Camera_Parameters/ folders)")
+        self.object_model_dir = object_model_dir
+        self._views: list[tuple[str, str, str]] = []
+        self.views_without_video: list[str] = []
+        for tdir in sorted(p for p in (self.root / "Hand_Poses").iterdir() if p.is_dir()):
+            if triplets is not None and tdir.name not in triplets:
+                continue
+            parse_triplet(tdir.name)
+            for sdir in sorted(p for p in tdir.iterdir() if p.is_dir()):
+                calib = self.root / "Allocentric_Camera_Parameters" / tdir.name / sdir.name / "calibration.json"
+                if not calib.is_file():
+                    raise FileFormatError(calib, "TACO calibration not found for this sequence")
+                try:
+                    serials = sorted(json.loads(calib.read_text()))
+                except (json.JSONDecodeError, TypeError) as exc:
+                    raise FileFormatError(calib, f"not a JSON mapping serial -> camera: {exc}") from exc
+                videos = self.root / "Allocentric_RGB_Videos" / tdir.name / sdir.name
+                for serial in serials:
+                    view = (tdir.name, sdir.name, serial)
+                    if (videos / f"{serial}.mp4").is_file():
+                        self._views.append(view)
+                    else:
+                        self.views_without_video.append(self._id(view))
+        if not self._views:
+            raise FileFormatError(self.root, "no TACO sequence with a calibrated camera video "
+                                             "(Allocentric_RGB_Videos/<triplet>/<sequence>/<serial>.mp4)")
+        self._ids = [self._id(v) for v in self._views]
+        self._lengths: dict[tuple[str, str], int] = {}
+
+    @staticmethod
+    def _id(view: tuple[str, str, str]) -> str:
+        return f"taco/{view[0]}/{view[1]}/{view[2]}"
+
+    def __len__(self) -> int:
+        return len(self._views)
+
+    @property
+    def episode_ids(self) -> list[str]:
+        return list(self._ids)
+
+    def __iter__(self):
+        for i in range(len(self)):
+            yield self.load_episode(i)
+
+    def _view(self, index_or_id: int | str) -> tuple[str, str, str]:
+        if isinstance(index_or_id, str):
+            if index_or_id not in self._ids:
+                raise ValidationError("episode", f"one of {len(self._ids)} TACO view ids", repr(index_or_id),
+                                      self.root)
+            return self._views[self._ids.index(index_or_id)]
+        return self._views[int(index_or_id)]
+
+    def episode_length(self, index_or_id: int | str) -> int:
+        """Frames of a view: the hand pickle's frame count (no video decoded)."""
+        triplet, sequence, _ = self._view(index_or_id)
+        if (triplet, sequence) not in self._lengths:
+            hand_dir = self.root / "Hand_Poses" / triplet / sequence
+            for side in ("right", "left"):
+                path = hand_dir / f"{side}_hand.pkl"
+                if path.is_file():
+                    frames = load_pickle(path)
+                    if not isinstance(frames, dict):
+                        raise FileFormatError(path, "expected a dict frame -> {hand_pose, hand_trans}")
+                    self._lengths[(triplet, sequence)] = len(frames)
+                    break
+            else:
+                raise FileFormatError(hand_dir, "no right_hand.pkl or left_hand.pkl")
+        return self._lengths[(triplet, sequence)]
+
+    def load_episode(self, index_or_id: int | str) -> Episode:
+        """One view: the sequence read by :func:`read_taco` with only this camera."""
+        view = self._view(index_or_id)
+        ep = read_taco(self.root, view[0], view[1], cameras=[view[2]], object_model_dir=self.object_model_dir)
+        ep.episode_id = self._id(view)
+        ep.metadata["camera"] = view[2]
+        return ep
+
+    def __repr__(self) -> str:
+        return f"TacoDataset({str(self.root)!r}, {len(self)} views)"
