@@ -196,7 +196,8 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
             length = episode_length(self.dataset, eid)
             self.windows.extend((eid, s) for s in range(0, length - span + 1, config.window_stride))
         if not self.windows:
-            raise ValidationError("data", f"episodes with at least {span} frames in {config.source}",
+            raise ValidationError("data", f"episodes with at least {span} frames ({config.num_frames} frames at "
+                                          f"frame stride {config.frame_stride}) in {config.source}",
                                   f"{len(ids)} episodes, none long enough")
         self._episodes: OrderedDict = OrderedDict()
         self._masks: dict[str, np.ndarray] = {}
