@@ -58,11 +58,13 @@ def test_taco_and_oakink2_roots_open_as_one_episode_per_camera_view(human):
     assert detect_format(human["taco"]) == "taco" and detect_format(human["oakink2"]) == "oakink2"
     taco = open_dataset(human["taco"])
     want = [f"taco/{TACO_TRIPLET}/{TACO_SEQUENCE}/{s}" for s in SERIALS[:2]]
-    assert taco.episode_ids == want and taco.views_without_video == [f"taco/{TACO_TRIPLET}/{TACO_SEQUENCE}/{SERIALS[2]}"]
+    assert taco.episode_ids == want
+    assert taco.views_without_video == [f"taco/{TACO_TRIPLET}/{TACO_SEQUENCE}/{SERIALS[2]}"]
     T = human["episode"].num_frames
     for i, eid in enumerate(want):
         ep = taco.load_episode(eid)
-        assert ep.episode_id == eid and list(ep.cameras) == [SERIALS[i]] and episode_length(taco, i) == T == ep.num_frames
+        assert ep.episode_id == eid and list(ep.cameras) == [SERIALS[i]]
+        assert episode_length(taco, i) == T == ep.num_frames
         assert ep.language == "push the box with the spoon" and set(ep.objects) == {"box"} and ep.robot is None
     oak = open_dataset(human["oakink2"])
     assert oak.episode_ids == [f"oakink2/{OAKINK2_SEQ}/allocentric_top"] and episode_length(oak, 0) == T

@@ -74,8 +74,11 @@ def run(args: argparse.Namespace) -> int:
                      baselines=not args.no_baselines, noise=parse_noise(args.noise), limit=args.limit,
                      pipeline=args.pipeline)
     if resolve_pipeline(job) == "human":
+        if args.camera is not None:
+            raise ValidationError("--camera", "no camera with the human pipeline (every camera view of a TACO / "
+                                  "OakInk2 sequence is its own episode)", repr(args.camera))
         job = dataclasses.replace(job, config=None, pipeline="human", human=HumanExtractionConfig(
-            camera=args.camera, mano_dir=args.mano_dir, mesh_samples=args.mesh_samples))
+            mano_dir=args.mano_dir, mesh_samples=args.mesh_samples))
     summary = run_extraction(job, workers=args.workers, ray_address=args.ray_address, resume=args.resume,
                              progress=not args.no_progress).to_dict()
     if args.json:

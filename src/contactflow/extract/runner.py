@@ -136,13 +136,14 @@ def resolve_pipeline(job: ExtractJob) -> str:
 def check_human_job(job: ExtractJob) -> None:
     """Refuse robot-only settings on the human pipeline and fail before any episode when the
     MANO model is missing (``MissingWeightsError`` naming the folder and where to get it)."""
-    bad = [name for name, on in (("score", job.score), ("noise", job.noise is not None),
-                                 ("depth", job.depth != "dataset"), ("config", job.config is not None),
-                                 ("backends", job.backends != "oracle_masks")) if on]
+    bad = [name for name, on in (("--score", job.score), ("--noise", job.noise is not None),
+                                 ("--depth", job.depth != "dataset"),
+                                 ("config (RobotExtractionConfig)", job.config is not None),
+                                 ("--backends", job.backends != "oracle_masks")) if on]
     if bad:
-        raise ValidationError(f"extract {', '.join(bad)}", "robot-pipeline settings only with the robot pipeline "
-                              "(human datasets have no ground-truth contact; hands and objects come from the "
-                              "dataset's MANO fits and meshes)", "given with the human pipeline", job.dataset)
+        raise ValidationError(", ".join(bad), "robot-pipeline settings only with the robot pipeline (human "
+                              "datasets have no ground-truth contact to score; hands and objects come from the "
+                              "dataset's MANO fits and meshes)", "them with the human pipeline", job.dataset)
     load_mano("right", getattr(job.human, "mano_dir", None))
 
 

@@ -7,7 +7,9 @@ Sources:
   frame: the simulator's ``contact_patch``), or
 - the same dataset plus an extraction output directory ``flow_dir`` (``contactflow extract
   --out``: ``flows/<id>.cflow.safetensors``, ``masks/<id>.agentmask.npz``; a flat folder of
-  ``<id>.cflow.safetensors`` works too), used instead of the ground truth.
+  ``<id>.cflow.safetensors`` works too), used instead of the ground truth. Human
+  demonstrations (TACO, OakInk2 roots: one episode per camera view) enter this way: frames from
+  the dataset's reader, contact flow and hand masks from the human extraction's output.
 
 Every window is resized so that it covers (height, width) and center-cropped, with the camera
 intrinsics updated by ``Camera.resized`` / ``Camera.cropped`` so that the rasterized contact flow
@@ -261,8 +263,10 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
                 raise FileFormatError(path, f"no contact flow for episode {episode.episode_id}")
             return load_flow(path)
         if c.ground_truth_key not in episode.ground_truth:
-            raise ValidationError(f"episode {episode.episode_id}.ground_truth", f"a '{c.ground_truth_key}' flow",
-                                  f"keys {sorted(episode.ground_truth)}")
+            raise ValidationError(f"episode {episode.episode_id}.ground_truth",
+                                  f"a '{c.ground_truth_key}' flow, or an extraction output in data.flow_dir "
+                                  "(contactflow extract --out DIR; train --flow-dir DIR)",
+                                  f"keys {sorted(episode.ground_truth)}", c.source)
         return episode.ground_truth[c.ground_truth_key]
 
     def window(self, index: int) -> dict:
@@ -272,10 +276,10 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
         episode = self._episode(eid)
         stream = episode.camera_stream(c.camera)
         frames = [start + i * c.frame_stride for i in range(c.num_frames)]
-        rgb = np.stack([np.asarray(stream.rgb[t]) for t in frames])
-        agent = self._agent_masks(episode, stream, frames)
         span = (c.num_frames - 1) * c.frame_stride + 1
         flow = self._flow(episode).crop(start, span).resample(c.frame_stride)
+        rgb = np.stack([np.asarray(stream.rgb[t]) for t in frames])
+        agent = self._agent_masks(episode, stream, frames)
         w = self.processor.window(rgb, stream.camera, flow, agent)
         objects = None  # the manipulated object's pixels (segmentation labels object/), for object_weight
         if stream.segmentation is not None:
