@@ -104,6 +104,8 @@ def test_extract_resumes_and_refuses_robot_flags_and_missing_mano(human, taco_ex
     assert json.loads(capsys.readouterr().out)["processed_now"] == 0
     assert _extract(human["taco"], tmp_path / "scored", human["mano"], "--score") == 2
     assert "robot-pipeline settings" in capsys.readouterr().err
+    assert _extract(human["taco"], tmp_path / "cam", human["mano"], "--camera", SERIALS[0]) == 2
+    assert "every camera view" in capsys.readouterr().err
     rc = main(["extract", "--dataset", str(human["taco"]), "--out", str(tmp_path / "nomano"),
                "--mano-dir", str(tmp_path / "empty"), "--no-progress"])
     assert rc != 0 and "MANO" in capsys.readouterr().err
