@@ -145,7 +145,8 @@ def test_training_windows_of_a_human_source_carry_its_flow_hand_masks_and_prompt
     np.testing.assert_array_equal(item["agent_mask"].numpy() > 0, expected)
     assert float(item["agent_mask"].sum()) > 0
     assert (item["control"][6].flatten(1).amax(1) > 0).all()  # every frame has contact points (w channel)
-    assert ds.mask_sources == {"extraction masks": 2} and "human" in ds.checkpoint_processor().config.train_embodiments
+    ds.warm()
+    assert ds.mask_sources == {"extraction masks": 4} and "human" in ds.checkpoint_processor().config.train_embodiments
 
 
 def test_a_human_source_without_masks_is_an_error_unless_no_agent_mask(human, taco_extracted, tmp_path):
@@ -209,3 +210,22 @@ def test_the_yaml_mix_and_mismatched_weights(human, taco_extracted, synthetic_da
         with pytest.raises(ValidationError, match="mix"):
             TrainConfig.from_dict({"preset": "tiny", "data": {"source": "a"}, "extra_sources": [{"source": "b"}],
                                    "mix": bad})
+
+
+def test_a_source_without_masks_fails_before_the_model_loads(human, taco_extracted, synthetic_dataset, tmp_path,
+                                                             monkeypatch):
+    import contactflow.model.train as train_module
+
+    def no_model(config):
+        raise AssertionError("the model was loaded before the data were checked")
+
+    monkeypatch.setattr(train_module, "load_model", no_model)
+    flows_only = tmp_path / "flows_only"
+    (flows_only / "flows").mkdir(parents=True)
+    for f in (taco_extracted / "flows").iterdir():
+        (flows_only / "flows" / f.name).write_bytes(f.read_bytes())
+    config = TrainConfig.from_dict({"preset": "tiny", "log_with": "none", "output_dir": str(tmp_path / "run"),
+                                    "data": {"source": str(synthetic_dataset), "num_frames": 5, "frame_stride": 1},
+                                    "extra_sources": [{"source": str(human["taco"]), "flow_dir": str(flows_only)}]})
+    with pytest.raises(ValidationError, match="--no-agent-mask"):
+        train_module.train(config, progress=False)

@@ -209,8 +209,8 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
         self.processor = data_processor(config, fps if fps > 0 else 8.0)
         self._source_size: tuple[int, int] | None = None
         self._embodiments: set[str] = set()
-        self.mask_sources: dict[str, int] = {}
-        """Where the agent masks of the windows prepared so far came from -> window count."""
+        self._mask_origins: dict[int, str] = {}
+        self._mask_origin = ""
 
     def __len__(self) -> int:
         return len(self.windows)
@@ -230,11 +230,11 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
         cuts them): segmentation, else extraction masks, None with ``no_agent_mask``, else an error."""
         c = self.config
         if stream.segmentation is not None:
-            self._count_masks("segmentation")
+            self._mask_origin = "segmentation"
             return np.stack([stream.agent_mask(t) for t in frames])
         path = self._extraction_file(episode.episode_id, "masks") if c.flow_dir is not None else None
         if path is not None and path.is_file():
-            self._count_masks("extraction masks")
+            self._mask_origin = "extraction masks"
             if episode.episode_id not in self._masks:
                 self._masks = {episode.episode_id: load_agent_masks(path)}
             masks = self._masks[episode.episode_id]
@@ -244,7 +244,7 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
                                       f"shape {masks.shape}", path)
             return np.stack([masks[t] for t in frames])
         if c.no_agent_mask:
-            self._count_masks("none (--no-agent-mask: unmasked loss)")
+            self._mask_origin = "none (--no-agent-mask: unmasked loss)"
             return None
         raise ValidationError(
             f"agent masks of episode {episode.episode_id}",
@@ -252,8 +252,13 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
             "(contactflow extract --out DIR; train --flow-dir DIR), or --no-agent-mask to train unmasked",
             "neither" if path is None else f"no segmentation and no {path}", self.config.source)
 
-    def _count_masks(self, origin: str) -> None:
-        self.mask_sources[origin] = self.mask_sources.get(origin, 0) + 1
+    @property
+    def mask_sources(self) -> dict[str, int]:
+        """Where the agent masks of the windows prepared so far came from -> window count."""
+        counts: dict[str, int] = {}
+        for origin in self._mask_origins.values():
+            counts[origin] = counts.get(origin, 0) + 1
+        return counts
 
     def _flow(self, episode):
         c = self.config
@@ -280,6 +285,7 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
         flow = self._flow(episode).crop(start, span).resample(c.frame_stride)
         rgb = np.stack([np.asarray(stream.rgb[t]) for t in frames])
         agent = self._agent_masks(episode, stream, frames)
+        self._mask_origins[index] = self._mask_origin
         w = self.processor.window(rgb, stream.camera, flow, agent)
         objects = None  # the manipulated object's pixels (segmentation labels object/), for object_weight
         if stream.segmentation is not None:

@@ -323,6 +323,20 @@ def train(config: TrainConfig, progress: bool = True, on_start=None) -> dict:
         log_with=None if config.log_with == "none" else config.log_with, project_dir=config.output_dir,
         kwargs_handlers=[DistributedDataParallelKwargs(find_unused_parameters=preset.two_experts)])
     set_seed(config.seed)
+    dataset = ContactFlowClipDataset(d)
+    held_out = validation_dataset(config)
+    if held_out is not None:
+        overlap = sorted(set(held_out[0].episode_ids) & set(dataset.episode_ids))
+        if overlap:
+            raise ValidationError("validation_episodes", "episodes not trained on (set data.episodes to the training "
+                                                         "episodes)", f"{overlap} are in the training data")
+    if config.extra_sources:
+        if d.latents_dir is not None:
+            raise ValidationError("data.latents_dir", "none when mixing data sources", repr(d.latents_dir))
+        extra = [ContactFlowClipDataset(c) for c in config.source_configs()[1:]]
+        dataset = MixedClipDataset([dataset, *extra], config.mix_weights())
+    for source in getattr(dataset, "sources", [dataset]):
+        source.window(0)  # a source without flows or agent masks fails here, before the model loads
     model = load_model(config)
     if d.latents_dir is not None:
         check_latents_vae(d.latents_dir, model.vae)
@@ -343,18 +357,6 @@ def train(config: TrainConfig, progress: bool = True, on_start=None) -> dict:
             module = getattr(model, name)
             if module is not None:
                 module.enable_gradient_checkpointing()
-    dataset = ContactFlowClipDataset(d)
-    held_out = validation_dataset(config)
-    if held_out is not None:
-        overlap = sorted(set(held_out[0].episode_ids) & set(dataset.episode_ids))
-        if overlap:
-            raise ValidationError("validation_episodes", "episodes not trained on (set data.episodes to the training "
-                                                         "episodes)", f"{overlap} are in the training data")
-    if config.extra_sources:
-        if d.latents_dir is not None:
-            raise ValidationError("data.latents_dir", "none when mixing data sources", repr(d.latents_dir))
-        extra = [ContactFlowClipDataset(c) for c in config.source_configs()[1:]]
-        dataset = MixedClipDataset([dataset, *extra], config.mix_weights())
     if accelerator.is_main_process:
         for line in clip_summary(dataset, preset.name):
             logger.info(line)
