@@ -7,7 +7,9 @@ Sources:
   frame: the simulator's ``contact_patch``), or
 - the same dataset plus an extraction output directory ``flow_dir`` (``contactflow extract
   --out``: ``flows/<id>.cflow.safetensors``, ``masks/<id>.agentmask.npz``; a flat folder of
-  ``<id>.cflow.safetensors`` works too), used instead of the ground truth.
+  ``<id>.cflow.safetensors`` works too), used instead of the ground truth. Human
+  demonstrations (TACO, OakInk2 roots: one episode per camera view) enter this way: frames from
+  the dataset's reader, contact flow and hand masks from the human extraction's output.
 
 Every window is resized so that it covers (height, width) and center-cropped, with the camera
 intrinsics updated by ``Camera.resized`` / ``Camera.cropped`` so that the rasterized contact flow
@@ -196,7 +198,8 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
             length = episode_length(self.dataset, eid)
             self.windows.extend((eid, s) for s in range(0, length - span + 1, config.window_stride))
         if not self.windows:
-            raise ValidationError("data", f"episodes with at least {span} frames in {config.source}",
+            raise ValidationError("data", f"episodes with at least {span} frames ({config.num_frames} frames at "
+                                          f"frame stride {config.frame_stride}) in {config.source}",
                                   f"{len(ids)} episodes, none long enough")
         self._episodes: OrderedDict = OrderedDict()
         self._masks: dict[str, np.ndarray] = {}
@@ -206,6 +209,8 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
         self.processor = data_processor(config, fps if fps > 0 else 8.0)
         self._source_size: tuple[int, int] | None = None
         self._embodiments: set[str] = set()
+        self._mask_origins: dict[int, str] = {}
+        self._mask_origin = ""
 
     def __len__(self) -> int:
         return len(self.windows)
@@ -225,9 +230,11 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
         cuts them): segmentation, else extraction masks, None with ``no_agent_mask``, else an error."""
         c = self.config
         if stream.segmentation is not None:
+            self._mask_origin = "segmentation"
             return np.stack([stream.agent_mask(t) for t in frames])
         path = self._extraction_file(episode.episode_id, "masks") if c.flow_dir is not None else None
         if path is not None and path.is_file():
+            self._mask_origin = "extraction masks"
             if episode.episode_id not in self._masks:
                 self._masks = {episode.episode_id: load_agent_masks(path)}
             masks = self._masks[episode.episode_id]
@@ -237,12 +244,21 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
                                       f"shape {masks.shape}", path)
             return np.stack([masks[t] for t in frames])
         if c.no_agent_mask:
+            self._mask_origin = "none (--no-agent-mask: unmasked loss)"
             return None
         raise ValidationError(
             f"agent masks of episode {episode.episode_id}",
             "the dataset's segmentation, or the extraction's masks/<id>.agentmask.npz in data.flow_dir "
             "(contactflow extract --out DIR; train --flow-dir DIR), or --no-agent-mask to train unmasked",
             "neither" if path is None else f"no segmentation and no {path}", self.config.source)
+
+    @property
+    def mask_sources(self) -> dict[str, int]:
+        """Where the agent masks of the windows prepared so far came from -> window count."""
+        counts: dict[str, int] = {}
+        for origin in self._mask_origins.values():
+            counts[origin] = counts.get(origin, 0) + 1
+        return counts
 
     def _flow(self, episode):
         c = self.config
@@ -252,8 +268,10 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
                 raise FileFormatError(path, f"no contact flow for episode {episode.episode_id}")
             return load_flow(path)
         if c.ground_truth_key not in episode.ground_truth:
-            raise ValidationError(f"episode {episode.episode_id}.ground_truth", f"a '{c.ground_truth_key}' flow",
-                                  f"keys {sorted(episode.ground_truth)}")
+            raise ValidationError(f"episode {episode.episode_id}.ground_truth",
+                                  f"a '{c.ground_truth_key}' flow, or an extraction output in data.flow_dir "
+                                  "(contactflow extract --out DIR; train --flow-dir DIR)",
+                                  f"keys {sorted(episode.ground_truth)}", c.source)
         return episode.ground_truth[c.ground_truth_key]
 
     def window(self, index: int) -> dict:
@@ -263,10 +281,11 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
         episode = self._episode(eid)
         stream = episode.camera_stream(c.camera)
         frames = [start + i * c.frame_stride for i in range(c.num_frames)]
-        rgb = np.stack([np.asarray(stream.rgb[t]) for t in frames])
-        agent = self._agent_masks(episode, stream, frames)
         span = (c.num_frames - 1) * c.frame_stride + 1
         flow = self._flow(episode).crop(start, span).resample(c.frame_stride)
+        rgb = np.stack([np.asarray(stream.rgb[t]) for t in frames])
+        agent = self._agent_masks(episode, stream, frames)
+        self._mask_origins[index] = self._mask_origin
         w = self.processor.window(rgb, stream.camera, flow, agent)
         objects = None  # the manipulated object's pixels (segmentation labels object/), for object_weight
         if stream.segmentation is not None:
@@ -276,6 +295,8 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
             self._source_size = (stream.camera.width, stream.camera.height)
         if episode.robot is not None:
             self._embodiments.add(episode.robot.embodiment)
+        elif episode.hands:
+            self._embodiments.add("human")
         return {"rgb": w["rgb"], "control": w["control"], "agent_mask": w["agent_mask"], "object_mask": objects,
                 "camera": w["camera"], "flow": flow, "prompt": episode.language or "", "episode_id": eid,
                 "start": start, "episode": episode}
@@ -392,8 +413,11 @@ class MixedClipDataset(torch.utils.data.ConcatDataset):
         return self.sources[0].processor
 
     def checkpoint_processor(self) -> ContactFlowProcessor:
-        """The first source's checkpoint processor (see :meth:`ContactFlowClipDataset.checkpoint_processor`)."""
-        return self.sources[0].checkpoint_processor()
+        """The first source's checkpoint processor (see :meth:`ContactFlowClipDataset.checkpoint_processor`)
+        with the embodiments of every source (``"human"`` for hand demonstrations)."""
+        first = self.sources[0].checkpoint_processor()
+        seen = {e for ds in self.sources for e in ds.checkpoint_processor().config.train_embodiments}
+        return data_processor(self.config, first.config.fps, first.config.train_source_size, tuple(sorted(seen)))
 
     def warm(self, progress: bool = False) -> None:
         for ds in self.sources:
