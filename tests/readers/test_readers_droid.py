@@ -97,7 +97,9 @@ def test_robot_track_gripper_joints_and_embodiment(tmp_path, fx):
     r = ep.robot
     np.testing.assert_allclose(r.gripper_state, [0.0, 0.25, 0.5, 1.0, 1.0])  # 1.004 is encoder noise
     np.testing.assert_allclose(r.gripper_width, (1 - r.gripper_state) * ROBOTIQ_2F85_MAX_WIDTH)
-    assert r.joint_names == PANDA_JOINT_NAMES and r.joint_positions.shape == (fx.T, 7)
+    # the 7 arm joints, then the 2F-85's finger_joint set from gripper_position through the linkage
+    assert r.joint_names == PANDA_JOINT_NAMES + ("finger_joint",) and r.joint_positions.shape == (fx.T, 8)
+    assert r.joint_positions[0, 7] == 0.0 and r.joint_positions[3, 7] == pytest.approx(0.8044, abs=1e-3)
     assert r.embodiment == EMBODIMENT
     np.testing.assert_array_equal(r.T_world_base, np.eye(4))
 

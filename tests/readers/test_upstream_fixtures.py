@@ -70,7 +70,7 @@ def test_lerobot_droid_port_needs_intrinsics_and_then_matches_the_ported_extrins
         np.testing.assert_allclose(cam.camera.T_world_cam, pose_from_euler6(truth["exterior_1_left"][e]), atol=1e-5)
         assert cam.camera.K[0, 0] == pytest.approx(520.0 / 8)  # 1280x720 intrinsics scaled to 160x90
         assert not ep.cameras["wrist_left"].calibrated  # a constant extrinsic for a moving camera is not used
-        assert ep.robot.joint_positions.shape == (10, 7)
+        assert ep.robot.joint_positions.shape == (10, 8)  # 7 arm joints + the 2F-85 finger_joint
 
 
 def test_libero_file_from_robosuite_ee_pose_is_the_grip_site_and_wrist_camera_follows_it():

@@ -54,13 +54,15 @@ class SGBMStereo:
     """OpenCV ``StereoSGBM`` on a rectified pair (DROID's ZED MP4s are rectified).
 
     Attributes:
-        max_disparity: largest disparity searched, pixels (rounded up to a multiple of 16).
+        max_disparity: largest disparity searched, pixels (rounded up to a multiple of 16); None:
+            a quarter of the image width, at most 64 (SGBM leaves the ``max_disparity`` leftmost
+            columns without depth: 64 on 128-pixel-wide frames would lose half the image).
         block_size: matching block, pixels (odd).
         uniqueness: OpenCV ``uniquenessRatio`` (percent margin of the best match).
         min_depth_m: depths nearer than this are dropped (NaN).
     """
 
-    max_disparity: int = 64
+    max_disparity: int | None = None
     block_size: int = 5
     uniqueness: int = 10
     min_depth_m: float = 0.05
@@ -69,7 +71,8 @@ class SGBMStereo:
     def estimate(self, left: np.ndarray, right: np.ndarray, K: np.ndarray, baseline_m: float) -> np.ndarray:
         cv2 = require("cv2", "stereo", "SGBM stereo depth")
         _check_pair(left, right, baseline_m)
-        n = int(np.ceil(self.max_disparity / 16) * 16)
+        max_d = self.max_disparity if self.max_disparity is not None else min(64, np.asarray(left).shape[1] // 4)
+        n = int(max(16, np.ceil(max_d / 16) * 16))
         b = self.block_size
         sgbm = cv2.StereoSGBM_create(minDisparity=0, numDisparities=n, blockSize=b, P1=8 * 3 * b * b,
                                      P2=32 * 3 * b * b, disp12MaxDiff=1, uniquenessRatio=self.uniqueness,

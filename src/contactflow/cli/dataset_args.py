@@ -9,7 +9,8 @@ from contactflow.data.readers.registry import FORMATS, IMAGE_TRANSFORMS, dataset
 
 
 def add_dataset_arguments(p: argparse.ArgumentParser) -> None:
-    """``--format``, ``--calibration``, ``--extrinsics``, ``--image-transform`` (docs/readers.md)."""
+    """``--format``, ``--calibration``, ``--extrinsics``, ``--image-transform``, ``--intrinsics-size``,
+    ``--embodiment`` (docs/readers.md)."""
     g = p.add_argument_group("dataset reading (docs/readers.md)")
     g.add_argument("--format", default="auto", choices=FORMATS,
                    help="dataset format (default: detected from the files)")
@@ -18,12 +19,18 @@ def add_dataset_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--extrinsics", default=None, help="DROID: cam2base_extrinsics.json (replaces the recorded ones)")
     g.add_argument("--image-transform", default=None, choices=sorted(IMAGE_TRANSFORMS),
                    help="fix the dataset's image orientation (LIBERO ports rotated 180 degrees: hflip)")
+    g.add_argument("--intrinsics-size", default=None, metavar="WxH",
+                   help="DROID: the image size the intrinsics refer to when they do not say (default 1280x720)")
+    g.add_argument("--embodiment", default=None,
+                   help="DROID: the registered embodiment that recorded the data (default droid_panda_robotiq, "
+                        "DROID's Franka + Robotiq 2F-85; 'panda' for a Franka hand)")
 
 
 def options_from_args(args: argparse.Namespace) -> dict:
     """The ``open_dataset`` keyword arguments the flags give (JSON-serializable)."""
     return dataset_options(getattr(args, "format", None), getattr(args, "calibration", None),
-                           getattr(args, "extrinsics", None), getattr(args, "image_transform", None))
+                           getattr(args, "extrinsics", None), getattr(args, "image_transform", None),
+                           getattr(args, "intrinsics_size", None), getattr(args, "embodiment", None))
 
 
 def open_from_args(path: str | Path, args: argparse.Namespace):

@@ -8,9 +8,13 @@ gripper is a new entry here, not a new code path. Every number below was measure
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from contactflow.core.errors import ValidationError
+from contactflow.data import robot_descriptions
 
 
 @dataclass(frozen=True)
@@ -34,6 +38,9 @@ class GripperSpec:
         grip_force: force (N) or torque (N m) per opening joint when closing normally.
         closing_axis: (3,) unit axis in the TCP frame along which the fingers close.
         approach_axis: (3,) unit axis in the TCP frame that points from the hand toward the object.
+        state_curve: ``(state, position)`` pairs (state increasing) for a gripper whose single
+            opening joint is not linear in ``gripper_state`` (a linkage such as the Robotiq 2F-85);
+            empty: linear between ``open_positions`` and ``closed_positions``.
     """
 
     finger_links: tuple[str, ...]
@@ -50,6 +57,7 @@ class GripperSpec:
     grip_force: float = 40.0
     closing_axis: tuple[float, float, float] = (0.0, 1.0, 0.0)
     approach_axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    state_curve: tuple[tuple[float, float], ...] = ()
 
     def links_of_finger(self, i: int) -> tuple[str, ...]:
         """All link names that belong to finger ``i``."""
@@ -69,7 +77,18 @@ class GripperSpec:
     def positions_for_state(self, state: float) -> tuple[float, ...]:
         """Opening-joint targets for a commanded state (0 open .. 1 closed)."""
         s = float(min(max(state, 0.0), 1.0))
+        if self.state_curve:
+            return (float(self.positions_for_states(np.array([s]))[0, 0]),)
         return tuple(o + s * (c - o) for o, c in zip(self.open_positions, self.closed_positions))
+
+    def positions_for_states(self, states) -> np.ndarray:
+        """(T, J) opening-joint positions for (T,) recorded states (0 open .. 1 closed)."""
+        s = np.clip(np.asarray(states, np.float64).reshape(-1), 0.0, 1.0)
+        if self.state_curve:
+            curve = np.asarray(self.state_curve, np.float64)
+            return np.interp(s, curve[:, 0], curve[:, 1])[:, None]
+        o, c = np.asarray(self.open_positions, np.float64), np.asarray(self.closed_positions, np.float64)
+        return o[None] + s[:, None] * (c - o)[None]
 
 
 @dataclass(frozen=True)
@@ -85,7 +104,11 @@ class EmbodimentSpec:
         extra: free-form, JSON-serializable settings: ``home`` (joint name -> position),
             ``base_position`` (xyz of the base in the world), ``arm_force`` (N m per joint),
             ``position_gain`` (joint position-control gain), ``workspace_x_shift`` (m the
-            simulator's placement ranges move forward, for arms that cannot reach close to the base).
+            simulator's placement ranges move forward, for arms that cannot reach close to the base),
+            ``flange_tcp_offset`` (xyz of the TCP in the arm's flange frame, for datasets that record
+            the flange, e.g. DROID's ``panda_link8``).
+        build: for a description generated here (not a file that ships): a function returning its
+            path (``data.robot_descriptions``); ``description_file`` then only names it.
     """
 
     name: str
@@ -94,9 +117,12 @@ class EmbodimentSpec:
     arm_joints: tuple[str, ...]
     gripper: GripperSpec
     extra: dict = field(default_factory=dict)
+    build: Callable[[], str] | None = field(default=None, compare=False)
 
     def resolve_path(self) -> str:
         """Absolute path of the description file."""
+        if self.build is not None:
+            return self.build()
         if not self.in_pybullet_data:
             return self.description_file
 
@@ -152,7 +178,40 @@ PANDA = register_embodiment(EmbodimentSpec(
         "base_position": [0.0, 0.0, 0.0],
         "arm_force": 240.0,
         "position_gain": 0.3,
+        "flange_tcp_offset": [0.0, 0.0, 0.105],  # panda_link8 -> panda_grasptarget in panda.urdf
     },
+))
+
+# DROID's robot: the Franka Panda arm with a Robotiq 2F-85 on the panda_link8 flange. The
+# description is generated (pybullet_data's arm + a 2F-85 from published dimensions:
+# data/robot_descriptions.py says which, and what is assumed). finger_joint drives the four-bar
+# linkage (0 open .. 0.804 rad pads touching); DROID's gripper_position = 1 - gap / 85 mm maps to it
+# through the linkage's geometry (state_curve), not linearly.
+DROID_PANDA_ROBOTIQ = register_embodiment(EmbodimentSpec(
+    name="droid_panda_robotiq",
+    description_file="droid_panda_robotiq.urdf (generated: data.robot_descriptions)",
+    in_pybullet_data=False,
+    arm_joints=tuple(f"panda_joint{i}" for i in range(1, 8)),
+    gripper=GripperSpec(
+        finger_links=("left_inner_finger_pad", "right_inner_finger_pad"),
+        finger_labels=("gripper/left_finger", "gripper/right_finger"),
+        opening_joints=("finger_joint",),
+        open_width=robot_descriptions.ROBOTIQ_2F85_STROKE,
+        closing_threshold=0.1,
+        tcp_link="panda_link8",
+        tcp_offset=(0.0, 0.0, robot_descriptions.FLANGE_TCP),
+        open_positions=(0.0,),
+        closed_positions=(robot_descriptions.closed_angle(),),
+        finger_contact_links=(("left_inner_finger_pad", "left_inner_finger", "left_inner_knuckle"),
+                              ("right_inner_finger_pad", "right_inner_finger", "right_inner_knuckle")),
+        closing_axis=(float(np.cos(robot_descriptions.MOUNT_YAW + np.pi / 2)),
+                      float(np.sin(robot_descriptions.MOUNT_YAW + np.pi / 2)), 0.0),
+        approach_axis=(0.0, 0.0, 1.0),
+        state_curve=robot_descriptions.state_curve(),
+    ),
+    extra={"flange_tcp_offset": [0.0, 0.0, robot_descriptions.FLANGE_TCP],
+           "source": "generated: pybullet_data franka_panda arm + Robotiq 2F-85 from published dimensions"},
+    build=robot_descriptions.droid_panda_robotiq_description,
 ))
 
 # KUKA LBR iiwa 7 with a Schunk WSG50 (pybullet's kuka_with_gripper2.sdf). The fingers are

@@ -19,7 +19,13 @@ Conventions undone here (see docs/readers.md):
 - ``cartesian_position`` is the ``panda_link8`` flange (polymetis ``ee_link_name``); ``ee_pose``
   adds the Robotiq 2F-85 tool-center-point offset ``ROBOTIQ_2F85_TCP_OFFSET`` along the flange z.
 - ``gripper_position`` is ``1 - width / max_width`` (droid/franka/robot.py): 0 open .. 1 closed,
-  our ``gripper_state`` as is; ``gripper_width = (1 - state) * ROBOTIQ_2F85_MAX_WIDTH``.
+  our ``gripper_state`` as is; ``gripper_width = (1 - state) * open_width`` of the embodiment
+  (85 mm for the Robotiq 2F-85), and the gripper's opening joint follows from the embodiment's
+  ``GripperSpec.positions_for_states`` (the 2F-85's ``finger_joint`` through its linkage).
+- Embodiment: DROID's files do not say which robot recorded them; every DROID robot is a Franka
+  Panda with a Robotiq 2F-85 (``droid_panda_robotiq``), the default. ``DroidConfig.embodiment``
+  (``--embodiment``) names another registered one for data in DROID's layout recorded by another
+  robot (the upstream fixture: robosuite's Panda with the Franka hand, ``panda``).
 - Intrinsics: the improved-calibration ``intrinsics.json`` (huggingface.co/KarlP/droid) stores
   ``cameraMatrix`` as ``[fx, cx, fy, cy]`` (that ORDER), for the HD720 (1280x720) images; they
   are rescaled to the frames read (pixel-center convention).
@@ -40,10 +46,11 @@ import numpy as np
 from contactflow.core.camera import Camera
 from contactflow.core.errors import FileFormatError, ValidationError, require
 from contactflow.core.transforms import make_pose, pose_from_euler6
-from contactflow.data.embodiments import EMBODIMENTS
+from contactflow.data.embodiments import EMBODIMENTS, EmbodimentSpec
 from contactflow.data.episode import CameraStream, Episode, RobotTrack
 from contactflow.data.frames import VideoFrames
 from contactflow.data.lerobot import NOMINAL_FOV_Y_DEG, LeRobotDataset
+from contactflow.data.robot_descriptions import FLANGE_TCP, ROBOTIQ_2F85_STROKE
 from contactflow.data.sidecar import read_json
 
 DROID_FPS = 15.0
@@ -54,7 +61,7 @@ EMBODIMENT = "droid_panda_robotiq"
 
 PANDA_JOINT_NAMES = tuple(f"panda_joint{i}" for i in range(1, 8))
 
-ROBOTIQ_2F85_TCP_OFFSET = (0.0, 0.0, 0.1493)
+ROBOTIQ_2F85_TCP_OFFSET = (0.0, 0.0, FLANGE_TCP)
 """Tool center point (between the finger pads) in the ``panda_link8`` flange frame, meters.
 
 The value the robot control stack (RCS, ``GRIPPER_TCP_OFFSETS["Robotiq2F85"]``) uses for a
@@ -64,7 +71,7 @@ not publish an offset ("we use the wrist site of the robot rather than the actua
 droid-dataset/droid#2), so this is a documented assumption; override it with
 ``DroidConfig.tcp_offset``."""
 
-ROBOTIQ_2F85_MAX_WIDTH = 0.085
+ROBOTIQ_2F85_MAX_WIDTH = ROBOTIQ_2F85_STROKE
 """Robotiq 2F-85 stroke (finger opening when fully open), meters."""
 
 HD720 = (1280, 720)
@@ -90,9 +97,12 @@ class DroidConfig:
             (camera -> base, left camera); overrides the recorded exterior extrinsics.
         language_path: ``droid_language_annotations.json`` ``{episode: {"language_instruction1",
             "language_instruction2", "language_instruction3"}}``; overrides ``current_task``.
-        tcp_offset: (3,) TCP in the flange frame, meters (``ee_pose`` = flange @ offset).
+        tcp_offset: (3,) TCP in the flange frame, meters (``ee_pose`` = flange @ offset); None:
+            the embodiment's ``extra["flange_tcp_offset"]`` (``ROBOTIQ_2F85_TCP_OFFSET`` for DROID's).
         intrinsics_size: (width, height) the intrinsics refer to when an entry gives no
-            ``width``/``height`` (DROID's HD720 recordings).
+            ``width``/``height`` (DROID's HD720 recordings; ``--intrinsics-size WxH``).
+        embodiment: the registered embodiment that recorded the data (``--embodiment``); DROID's
+            own robots are all ``droid_panda_robotiq``.
         require_intrinsics: raise when a camera has no intrinsics; False gives it a nominal
             camera marked ``calibrated=False`` instead.
         wrist_offset: (6,) ``[x, y, z, rx, ry, rz]`` wrist-camera pose in the flange frame (DROID's
@@ -104,21 +114,36 @@ class DroidConfig:
     intrinsics_path: str | Path | None = None
     extrinsics_path: str | Path | None = None
     language_path: str | Path | None = None
-    tcp_offset: tuple[float, float, float] = ROBOTIQ_2F85_TCP_OFFSET
+    tcp_offset: tuple[float, float, float] | None = None
     intrinsics_size: tuple[int, int] = HD720
     require_intrinsics: bool = True
     wrist_offset: tuple[float, ...] | None = None
     fps: float = DROID_FPS
+    embodiment: str = EMBODIMENT
 
     def __post_init__(self):
-        if len(self.tcp_offset) != 3 or not np.isfinite(self.tcp_offset).all():
+        if self.tcp_offset is not None and (len(self.tcp_offset) != 3 or not np.isfinite(self.tcp_offset).all()):
             raise ValidationError("DroidConfig.tcp_offset", "3 finite numbers (m)", repr(self.tcp_offset))
+        if self.embodiment not in EMBODIMENTS:
+            raise ValidationError("DroidConfig.embodiment (--embodiment)", f"one of {sorted(EMBODIMENTS)}",
+                                  repr(self.embodiment))
         if len(self.intrinsics_size) != 2 or min(self.intrinsics_size) <= 0:
             raise ValidationError("DroidConfig.intrinsics_size", "(width, height) > 0", repr(self.intrinsics_size))
         if self.wrist_offset is not None and len(self.wrist_offset) != 6:
             raise ValidationError("DroidConfig.wrist_offset", "None or 6 numbers", repr(self.wrist_offset))
         if not self.fps > 0:
             raise ValidationError("DroidConfig.fps", "a positive frame rate", repr(self.fps))
+
+    @property
+    def spec(self) -> EmbodimentSpec:
+        return EMBODIMENTS[self.embodiment]
+
+    @property
+    def tcp(self) -> tuple[float, float, float]:
+        """The flange -> TCP offset used (``tcp_offset``, else the embodiment's)."""
+        if self.tcp_offset is not None:
+            return tuple(map(float, self.tcp_offset))
+        return tuple(map(float, self.spec.extra.get("flange_tcp_offset", ROBOTIQ_2F85_TCP_OFFSET)))
 
 
 # ---------------------------------------------------------------------- conversions
@@ -176,22 +201,43 @@ def _gripper_state(values: np.ndarray, field_name: str, source) -> np.ndarray:
     return np.clip(g, 0.0, 1.0)  # encoder noise puts a few values just outside
 
 
-def _embodiment_urdf(name: str) -> str:
-    spec = EMBODIMENTS.get(name)
-    return spec.resolve_path() if spec is not None else ""
+def _embodiment_urdf(spec: EmbodimentSpec) -> str:
+    """The description file of a shipped description; "" for a generated one (extraction builds it)."""
+    return "" if spec.build is not None else spec.resolve_path()
 
 
 def robot_track(joints: np.ndarray, gripper: np.ndarray, cartesian: np.ndarray, config: DroidConfig,
                 source) -> RobotTrack:
-    """DROID's proprioception as a RobotTrack (base = world, ``ee_pose`` at the Robotiq TCP)."""
+    """DROID's proprioception as a RobotTrack (base = world, ``ee_pose`` at the embodiment's TCP).
+
+    The joints are the 7 arm joints followed by the gripper's opening joints, set from
+    ``gripper_position`` through ``GripperSpec.positions_for_states`` (the description's fingers
+    move with the recorded opening)."""
     gripper_state = _gripper_state(gripper, "gripper_position", source)
     flange = pose_from_euler6(np.asarray(cartesian, np.float64))
+    spec = config.spec
+    g = spec.gripper
+    arm = np.asarray(joints, np.float64).reshape(len(gripper_state), -1)
+    fingers = g.positions_for_states(gripper_state)
     return RobotTrack(
-        embodiment=EMBODIMENT, urdf_path=_embodiment_urdf(EMBODIMENT), joint_names=PANDA_JOINT_NAMES,
-        joint_positions=np.asarray(joints, np.float64), gripper_state=gripper_state,
-        T_world_base=np.eye(4), gripper_width=(1.0 - gripper_state) * ROBOTIQ_2F85_MAX_WIDTH,
-        ee_pose=flange @ flange_to_tcp(config.tcp_offset),
+        embodiment=spec.name, urdf_path=_embodiment_urdf(spec), joint_names=PANDA_JOINT_NAMES + tuple(g.opening_joints),
+        joint_positions=np.concatenate([arm, fingers], axis=1), gripper_state=gripper_state,
+        T_world_base=np.eye(4), gripper_width=(1.0 - gripper_state) * g.open_width,
+        ee_pose=flange @ flange_to_tcp(config.tcp),
     )
+
+
+def check_principal_point(camera: Camera, field_name: str, calib_size: tuple[int, int], source) -> None:
+    """Reject intrinsics whose principal point, scaled to the frames, lies outside the middle half of
+    the image: they refer to another image size than the one assumed (``--intrinsics-size``)."""
+    cx, cy = float(camera.K[0, 2]), float(camera.K[1, 2])
+    w, h = camera.width, camera.height
+    if not (0.25 * w <= cx + 0.5 <= 0.75 * w and 0.25 * h <= cy + 0.5 <= 0.75 * h):
+        raise ValidationError(
+            field_name, f"a principal point near the centre of the {w}x{h} frames (intrinsics for "
+            f"{calib_size[0]}x{calib_size[1]} images, scaled; if they refer to another size, give it with "
+            "DroidConfig.intrinsics_size / --intrinsics-size WxH or 'width'/'height' in intrinsics.json)",
+            f"principal point ({cx:.1f}, {cy:.1f})", source)
 
 
 # ---------------------------------------------------------------------- user calibration files
@@ -422,6 +468,9 @@ def read_droid_episode(folder: str | Path, config: DroidConfig | None = None) ->
             calibrated = calibrated and K is not None
             camera = (scaled_camera(K, size, (w, h), T_world_cam) if K is not None
                       else Camera.from_fov(w, h, NOMINAL_FOV_Y_DEG, T_world_cam))
+            if K is not None:
+                check_principal_point(camera, f"intrinsics[{episode_id}][{serial}]", size,
+                                      config.intrinsics_path or traj_path)
             if not calibrated:
                 uncalibrated.append(name)
             cameras[name] = CameraStream(name, camera, frames, poses=poses, calibrated=calibrated)
@@ -435,8 +484,9 @@ def read_droid_episode(folder: str | Path, config: DroidConfig | None = None) ->
                                                  "serials": {n: str(meta.get(f"{r}_cam_serial", "")) for r, n in
                                                              CAMERA_ROLES},
                                                  "instructions": instructions or [language],
-                                                 "tcp_offset_m": list(map(float, config.tcp_offset)),
+                                                 "tcp_offset_m": list(config.tcp),
                                                  "ee_pose": "panda_link8 flange @ tcp_offset",
+                                                 "embodiment": config.embodiment,
                                                  "stereo": stereo},
                 "uncalibrated_cameras": uncalibrated, "calibrated": not uncalibrated}
     _warn_uncalibrated(uncalibrated)
@@ -630,6 +680,8 @@ class DroidLeRobotDataset:
                 K, size = _entry_intrinsics(entry_k, self.config, f"intrinsics[{entry.episode_id}][{name}]",
                                             self.config.intrinsics_path)
                 camera = scaled_camera(K, size, (w, h), T_world_cam)
+                check_principal_point(camera, f"intrinsics[{entry.episode_id}][{name}]", size,
+                                      self.config.intrinsics_path)
             elif self.config.require_intrinsics and calibrated:
                 raise ValidationError(f"intrinsics[{entry.episode_id}][{name}]",
                                       f"intrinsics of camera {name} in the intrinsics.json given as "
@@ -650,8 +702,8 @@ class DroidLeRobotDataset:
                                                   "language_instruction_3") if k in cols and T and str(cols[k][0])]
         language = base.language or (instructions[0] if instructions else "")
         metadata = dict(base.metadata, source="droid_lerobot",
-                        droid={"instructions": instructions, "tcp_offset_m": list(map(float, self.config.tcp_offset)),
-                               "ee_pose": "panda_link8 flange @ tcp_offset"},
+                        droid={"instructions": instructions, "tcp_offset_m": list(self.config.tcp),
+                               "ee_pose": "panda_link8 flange @ tcp_offset", "embodiment": self.config.embodiment},
                         uncalibrated_cameras=uncalibrated, calibrated=not uncalibrated)
         _warn_uncalibrated(uncalibrated)
         try:

@@ -74,7 +74,8 @@ IMAGE_TRANSFORMS = {"none": lambda a: a, "vflip": lambda a: a[::-1], "hflip": la
 
 
 def open_dataset(path: str | Path, format: str | None = "auto", *, calibration=None, extrinsics=None,
-                 image_transform: str | None = None, **options):
+                 image_transform: str | None = None, intrinsics_size=None, embodiment: str | None = None,
+                 **options):
     """Open the dataset at ``path`` with the reader for its format.
 
     Args:
@@ -84,6 +85,10 @@ def open_dataset(path: str | Path, format: str | None = "auto", *, calibration=N
             (``libero.read_calibration``), DROID's ``intrinsics.json`` (``DroidConfig.intrinsics_path``).
             LeRobot datasets take none (ours carry theirs in the sidecars).
         extrinsics: DROID's ``cam2base_extrinsics.json`` (``DroidConfig.extrinsics_path``).
+        intrinsics_size: DROID: ``(width, height)`` the intrinsics refer to when they do not say
+            (``DroidConfig.intrinsics_size``; default 1280x720).
+        embodiment: DROID: the registered embodiment that recorded the data
+            (``DroidConfig.embodiment``; default ``droid_panda_robotiq``).
         image_transform: one of ``IMAGE_TRANSFORMS`` applied to every frame (e.g. ``"hflip"`` for
             LIBERO ports rotated by 180 degrees, docs/readers.md); None / ``"none"`` keeps them.
         **options: further reader options: for DROID ``config=DroidConfig(...)``; for LIBERO
@@ -103,6 +108,15 @@ def open_dataset(path: str | Path, format: str | None = "auto", *, calibration=N
     if transform not in IMAGE_TRANSFORMS:
         raise ValidationError("image_transform", f"one of {sorted(IMAGE_TRANSFORMS)}", repr(image_transform))
     fmt = detect_format(path) if format == "auto" else format
+    droid = {k: v for k, v in (("intrinsics_size", intrinsics_size), ("embodiment", embodiment)) if v is not None}
+    if droid:
+        if fmt not in ("droid_lerobot", "droid_raw"):
+            raise ValidationError(f"{', '.join(sorted(droid))}", f"none for a {fmt} dataset (DROID only)",
+                                  repr(droid), path)
+        if "intrinsics_size" in droid:
+            droid["intrinsics_size"] = parse_size(droid["intrinsics_size"])
+        config = options.pop("config", None) or DroidConfig()
+        options["config"] = dataclasses.replace(config, **droid)
     ds = _open(path, fmt, calibration, extrinsics, options)
     return ds if transform == "none" else TransformedDataset(ds, transform)
 
@@ -201,10 +215,27 @@ def episode_length(dataset, index_or_id) -> int:
     return int(inner.load_episode(index_or_id).num_frames)
 
 
-def dataset_options(format: str | None = None, calibration=None, extrinsics=None, image_transform=None) -> dict:
+def parse_size(value) -> tuple[int, int]:
+    """``"128x72"``, ``[128, 72]`` or ``(128, 72)`` -> ``(128, 72)`` (width, height)."""
+    try:
+        parts = value.lower().split("x") if isinstance(value, str) else list(value)
+        w, h = (int(p) for p in parts)
+    except (TypeError, ValueError, AttributeError) as exc:
+        raise ValidationError("intrinsics_size (--intrinsics-size)", "WIDTHxHEIGHT, e.g. 1280x720",
+                              repr(value)) from exc
+    if w <= 0 or h <= 0:
+        raise ValidationError("intrinsics_size (--intrinsics-size)", "positive width and height", repr(value))
+    return w, h
+
+
+def dataset_options(format: str | None = None, calibration=None, extrinsics=None, image_transform=None,
+                    intrinsics_size=None, embodiment=None) -> dict:
     """The keyword arguments of ``open_dataset`` as a JSON-serializable dict (what configs store)."""
     out = {"format": format or "auto"}
-    for k, v in (("calibration", calibration), ("extrinsics", extrinsics), ("image_transform", image_transform)):
+    for k, v in (("calibration", calibration), ("extrinsics", extrinsics), ("image_transform", image_transform),
+                 ("embodiment", embodiment)):
         if v is not None:
             out[k] = str(v)
+    if intrinsics_size is not None:
+        out["intrinsics_size"] = list(parse_size(intrinsics_size))
     return out
