@@ -1,7 +1,9 @@
 """End to end on the upstream-written fixtures: extract (+ depth), train tiny 2 steps, imagine, evaluate.
 
-LIBERO (robosuite-recorded, user calibration with depth planes) goes all the way; DROID raw and the
-lerobot-written datasets stop where this project cannot go on, with the reason in the record.
+LIBERO (robosuite-recorded, user calibration with depth planes) and DROID raw (stereo depth by SGBM, the
+recording robot named with --embodiment) go all the way; the lerobot-written datasets hold no depth and no
+robot description, so extraction stops with what to provide, and training, imagining and scoring run on
+them with contact flows from a flow folder.
 """
 
 import json
@@ -51,14 +53,62 @@ def test_libero_from_files_to_an_imagined_scored_clip(tmp_path, capsys):
     assert "psnr" in json.dumps(scores).lower()
 
 
-def test_droid_raw_gets_stereo_depth_then_stops_at_the_unregistered_robotiq_embodiment(tmp_path):
+def test_droid_raw_needs_stereo_depth_and_the_intrinsics_size_said(tmp_path):
     out = tmp_path / "extract"
-    main(["extract", "--dataset", str(DROID), "--out", str(out), "--backends", "geometric", "--no-progress"])
+    main(["extract", "--dataset", str(DROID), "--out", str(out), "--backends", "geometric", "--no-progress",
+          "--intrinsics-size", "128x72"])
     assert _records(out)[0]["reason"] == "missing_depth" and "--depth sgbm" in _records(out)[0]["detail"]
+    # the trajectory's intrinsics are for 128x72 frames; read as 1280x720 ones (DROID's HD default) the
+    # principal point lands at (6, 3): an error naming the flag, not a silently wrong camera
     out2 = tmp_path / "extract2"
-    main(["extract", "--dataset", str(DROID), "--out", str(out2), "--depth", "sgbm", "--backends", "geometric",
-          "--no-progress"])
-    assert _records(out2)[0]["reason"] == "unknown_embodiment"
+    main(["extract", "--dataset", str(DROID), "--out", str(out2), "--depth", "sgbm", "--no-progress"])
+    rec = _records(out2)[0]
+    assert rec["status"] == "skipped" and "--intrinsics-size" in rec["detail"] and "trajectory.h5" in rec["detail"]
+
+
+def test_droid_raw_with_droids_robotiq_goes_past_kinematics_but_the_fixtures_panda_hand_does_not_match(
+        tmp_path, monkeypatch):
+    """DROID's files do not name the gripper; the default is DROID's Franka + Robotiq 2F-85. The fixture was
+    recorded by robosuite's Panda with the Franka hand: with the 2F-85's fingers the contact found disagrees
+    with the gripper's closing (rejected), with the true embodiment (--embodiment panda) it is done."""
+    monkeypatch.setenv("CONTACTFLOW_CACHE", str(tmp_path / "cache"))
+    out = tmp_path / "extract"
+    main(["extract", "--dataset", str(DROID), "--out", str(out), "--depth", "sgbm", "--intrinsics-size", "128x72",
+          "--backends", "geometric", "--no-progress"])
+    rec = _records(out)[0]
+    assert rec["embodiment"] == "droid_panda_robotiq" and rec["status"] == "rejected", rec
+
+
+@pytest.mark.slow  # ~13 s: SGBM + extraction of 48 frames, 2 training steps, 2 sampling steps
+def test_droid_raw_from_files_to_an_imagined_scored_clip(tmp_path, capsys):
+    import numpy as np
+
+    from contactflow.core.io import load_flow
+
+    opts = ["--embodiment", "panda", "--intrinsics-size", "128x72"]
+    data = str(DROID)
+    ext, run, im = tmp_path / "extract", tmp_path / "run", tmp_path / "imagine"
+    assert main(["extract", "--dataset", data, *opts, "--depth", "sgbm", "--out", str(ext), "--backends",
+                 "geometric", "--no-progress"]) == 0
+    rec = _records(ext)[0]
+    assert rec["status"] == "done" and rec["embodiment"] == "panda" and rec["contact_frames"] > 5, rec
+    # the contact points lie at the fingers: within 6 cm of robosuite's grip site (fixture truth) in every
+    # frame the cube is held (the cube is 4 cm wide; SGBM depth errs by ~1.5 cm)
+    flow = load_flow(rec["outputs"]["flow"])
+    site = np.load(DROID / "fixture_truth.npz")["T_base_grip_site"][:, :3, 3]
+    for t in range(30, 48):
+        pts = flow.camera.cam_to_world(flow.points[flow.offsets[t]:flow.offsets[t + 1], :3].astype(float))
+        assert len(pts) and np.median(np.linalg.norm(pts - site[t], axis=1)) < 0.06, t
+    assert main(["train", "tiny", "--data", data, *opts, "--flow-dir", str(ext), "--max-steps", "2",
+                 "--batch-size", "1", "--output", str(run), "--set", "data.window_stride=16",
+                 "--set", "data.camera=exterior_1_left", "--json"]) == 0
+    assert "frame stride 2 (15 fps -> 7.5 fps)" in capsys.readouterr().out
+    assert main(["imagine", "--model", str(run / "final"), "--first-frame", data, *opts, "--episode", "0",
+                 "--camera", "exterior_1_left", "--flow", rec["outputs"]["flow"], "--start", "10", "--steps", "2",
+                 "--out", str(im), "--json"]) == 0
+    assert main(["evaluate", "--pred", str(im / "pred"), "--gt", str(im / "gt"), "--metrics", "psnr,ssim",
+                 "--out", str(tmp_path / "scores.json")]) == 0
+    assert "psnr" in (tmp_path / "scores.json").read_text().lower()
 
 
 def test_lerobot_written_datasets_are_skipped_for_missing_calibration(tmp_path):
