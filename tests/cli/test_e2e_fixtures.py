@@ -111,8 +111,54 @@ def test_droid_raw_from_files_to_an_imagined_scored_clip(tmp_path, capsys):
     assert "psnr" in (tmp_path / "scores.json").read_text().lower()
 
 
-def test_lerobot_written_datasets_are_skipped_for_missing_calibration(tmp_path):
+USER = LEROBOT / "user_inputs"  # what a user supplies next to lerobot_v30_plain (make_user_inputs.py there)
+
+
+def test_lerobot_written_dataset_stops_at_what_to_provide_calibration_then_depth(tmp_path):
+    data = str(LEROBOT / "lerobot_v30_plain")
     out = tmp_path / "extract"
-    main(["extract", "--dataset", str(LEROBOT / "lerobot_v30_plain"), "--out", str(out), "--no-progress"])
+    main(["extract", "--dataset", data, "--out", str(out), "--no-progress"])
     recs = _records(out)
     assert len(recs) == 2 and {r["reason"] for r in recs} == {"missing_calibration"}
+    assert "--calibration" in recs[0]["detail"]
+    out2 = tmp_path / "extract2"  # calibrated: no depth, and LeRobot has no stereo pair to estimate it from
+    main(["extract", "--dataset", data, "--calibration", str(USER / "calibration.json"), "--camera", "front",
+          "--out", str(out2), "--no-progress", "--depth", "sgbm"])
+    recs = _records(out2)
+    assert {r["reason"] for r in recs} == {"missing_depth"}
+    assert "LeRobot holds RGB only" in recs[0]["detail"] and data in recs[0]["detail"]
+
+
+def test_lerobot_flows_from_a_flow_dir_need_the_camera_they_were_made_with(tmp_path, capsys):
+    """Without --calibration the dataset's camera is a nominal guess: train refuses to rasterize the flows
+    through it, naming the flow file."""
+    rc = main(["train", "tiny", "--data", str(LEROBOT / "lerobot_v30_plain"), "--flow-dir", str(USER),
+               "--no-agent-mask", "--max-steps", "1", "--output", str(tmp_path / "run"), "--set", "data.camera=front",
+               "--set", "data.num_frames=9"])
+    err = capsys.readouterr().err
+    assert rc != 0 and "episode_000000.cflow.safetensors" in err and "--calibration" in err, err
+
+
+@pytest.mark.slow  # ~8 s with the imports: 2 training steps, 2 sampling steps
+def test_lerobot_written_dataset_with_flows_from_a_flow_dir_to_an_imagined_scored_clip(tmp_path, capsys):
+    data, cal = str(LEROBOT / "lerobot_v30_plain"), str(USER / "calibration.json")
+    flow1 = str(USER / "flows" / "episode_000001.cflow.safetensors")
+    run, im = tmp_path / "run", tmp_path / "imagine"
+    assert main(["train", "tiny", "--data", data, "--calibration", cal, "--flow-dir", str(USER), "--no-agent-mask",
+                 "--max-steps", "2", "--batch-size", "1", "--output", str(run), "--set", "data.camera=front",
+                 "--set", "data.num_frames=9", "--set", "data.window_stride=4", "--json"]) == 0
+    assert "clips 9x64x64, frame stride 1 (10 fps -> 10 fps), 2 windows from 2 episodes" in capsys.readouterr().out
+    assert main(["imagine", "--model", str(run / "final"), "--first-frame", data, "--calibration", cal,
+                 "--episode", "1", "--camera", "front", "--flow", flow1,
+                 "--frames", "9", "--steps", "2", "--out", str(im), "--json"]) == 0
+    assert main(["evaluate", "--pred", str(im / "pred"), "--gt", str(im / "gt"), "--metrics", "psnr,ssim",
+                 "--out", str(tmp_path / "scores.json")]) == 0
+    assert "psnr" in (tmp_path / "scores.json").read_text().lower()
+    # the same flow through a camera with other intrinsics (a wrong calibration) is refused by imagine too
+    bad = tmp_path / "bad_cal.json"
+    c = json.loads((USER / "calibration.json").read_text())
+    c["cameras"]["front"]["K"][0][0] = 90.0
+    bad.write_text(json.dumps(c))
+    assert main(["imagine", "--model", str(run / "final"), "--first-frame", data, "--calibration", str(bad),
+                 "--episode", "1", "--camera", "front", "--flow", flow1,
+                 "--frames", "9", "--steps", "2", "--out", str(tmp_path / "im2")]) != 0

@@ -97,7 +97,7 @@ def test_calibration_must_say_whether_a_camera_is_static_or_on_the_hand(tmp_path
     bad = calibration(T_ee_cam=np.eye(4).tolist())
     with pytest.raises(ValidationError, match="exactly one of T_world_cam"):
         read_calibration(bad)
-    with pytest.raises(FileFormatError, match="not a LIBERO calibration"):
+    with pytest.raises(FileFormatError, match="not a camera calibration"):
         read_calibration({"cameras": {}})
     with pytest.raises(ValidationError, match=r"cameras\.agentview\.K"):
         read_calibration(calibration(K=[[0, 0, 8], [0, 20, 8], [0, 0, 1]]))

@@ -192,7 +192,14 @@ def require_depth(episode, camera: str) -> None:
     if stream.depth is not None:
         return
     has_stereo = any(isinstance(v, dict) and camera in (v.get("stereo") or {}) for v in episode.metadata.values())
-    fix = ("--depth sgbm (or --depth foundationstereo --depth-weights PATH): this camera has a stereo recording"
-           if has_stereo else "a dataset with depth, or stereo recordings for --depth sgbm / foundationstereo "
-           "(this camera has neither)")
-    raise ValidationError(f"episode {episode.episode_id} cameras[{camera}].depth", fix, "no depth")
+    if has_stereo:
+        fix = "--depth sgbm (or --depth foundationstereo --depth-weights PATH): this camera has a stereo recording"
+    elif episode.metadata.get("source") in ("lerobot", "droid_lerobot"):
+        fix = ("depth: LeRobot holds RGB only; extract from the source recording (DROID raw --depth sgbm, "
+               "LIBERO + depth planes), train with --flow-dir")
+    else:
+        fix = ("a dataset with depth, or stereo recordings for --depth sgbm / foundationstereo "
+               "(this camera has neither)")
+    where = next((v[k] for v in episode.metadata.values() if isinstance(v, dict)
+                  for k in ("file", "folder", "dataset") if isinstance(v.get(k), str)), None)
+    raise ValidationError(f"episode {episode.episode_id} cameras[{camera}].depth", fix, "no depth", where)

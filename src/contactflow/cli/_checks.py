@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 
+from contactflow.core.camera import check_same_camera
 from contactflow.core.errors import FileFormatError, ValidationError
 
 MAX_SEED = 2**32
@@ -86,14 +87,4 @@ def open_image(path, flag: str):
 
 def same_camera(flow_camera, camera, flow_source, flag: str = "--flow", tol: float = 1e-3) -> None:
     """Refuse a flow recorded with another camera than the first frame's (another scene or view)."""
-    import numpy as np
-
-    if flow_camera is None or camera is None:
-        return
-    K1, K2 = np.asarray(flow_camera.K, float), np.asarray(camera.K, float)
-    scale = np.array([[camera.width / flow_camera.width], [camera.height / flow_camera.height], [1.0]])
-    pose1, pose2 = np.asarray(flow_camera.T_world_cam, float), np.asarray(camera.T_world_cam, float)
-    if not (np.allclose(K1 * scale, K2, rtol=1e-2, atol=0.5) and np.allclose(pose1, pose2, atol=tol)):
-        raise ValidationError(flag, "a contact flow recorded with the first frame's camera (same scene and view)",
-                              "a flow with another camera (intrinsics or pose differ): from another episode, "
-                              "scene or camera?", flow_source)
+    check_same_camera(flow_camera, camera, flow_source, flag, tol)

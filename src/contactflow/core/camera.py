@@ -198,3 +198,19 @@ class Camera:
             raise ValidationError(f"camera.{exc.args[0]}", "present", "missing", source) from exc
         except ValidationError as exc:
             raise ValidationError(exc.field, exc.expected, exc.found, source) from exc
+
+
+def check_same_camera(flow_camera: Camera | None, camera: Camera | None, flow_source, field_name: str = "--flow",
+                      tol: float = 1e-3) -> None:
+    """Refuse a contact flow recorded with another camera than the frames' (another scene or view,
+    or frames whose camera is a nominal guess): intrinsics (after scaling to the frames' size) and
+    pose must agree. Nothing to compare when either camera is None."""
+    if flow_camera is None or camera is None:
+        return
+    K1, K2 = np.asarray(flow_camera.K, float), np.asarray(camera.K, float)
+    scale = np.array([[camera.width / flow_camera.width], [camera.height / flow_camera.height], [1.0]])
+    pose1, pose2 = np.asarray(flow_camera.T_world_cam, float), np.asarray(camera.T_world_cam, float)
+    if not (np.allclose(K1 * scale, K2, rtol=1e-2, atol=0.5) and np.allclose(pose1, pose2, atol=tol)):
+        raise ValidationError(field_name, "a contact flow recorded with the frames' camera (same scene and view; "
+                                          "a dataset without a camera model needs --calibration)",
+                              "a flow with another camera (intrinsics or pose differ)", flow_source)

@@ -209,11 +209,17 @@ def _extract_one(job: ExtractJob, index: int) -> dict:
         scoring = job.score and "contact_patch" in episode.ground_truth
         if scoring and job.baselines:
             rec["baseline_scores"] = _baseline_scores(job, episode)
-        if episode.metadata.get("calibrated") is False:
-            return rec | {"status": "skipped", "reason": "missing_calibration",
-                          "detail": "the dataset stores no camera calibration for this episode: give it with "
-                                    "--calibration (LIBERO calibration JSON, DROID intrinsics.json; docs/readers.md)",
-                          "seconds": time.perf_counter() - t0}
+        if episode.metadata.get("calibrated") is False:  # skip unless the camera used is calibrated
+            name = getattr(job.config, "camera", None)
+            stream = (episode.cameras.get(name) if name else
+                      next((c for c in episode.cameras.values() if c.is_static), None))
+            if stream is None or not stream.calibrated:
+                return rec | {"status": "skipped", "reason": "missing_calibration",
+                              "detail": f"the dataset stores no camera calibration for camera "
+                                        f"{stream.name if stream is not None else name!r} of this episode: give it "
+                                        "with --calibration (a calibration JSON for LIBERO and LeRobot datasets, "
+                                        "DROID's intrinsics.json; docs/readers.md)",
+                              "seconds": time.perf_counter() - t0}
         camera = getattr(job.config, "camera", None) or episode.camera_stream(None).name
         if job.depth != "dataset":
             add_stereo_depth(episode, make_estimator(job.depth, job.depth_weights), cameras=[camera])

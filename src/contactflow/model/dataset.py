@@ -36,6 +36,7 @@ from safetensors.torch import load_file, save_file
 from tqdm import tqdm
 
 from contactflow.core.atomic import atomic_path, atomic_write_bytes
+from contactflow.core.camera import check_same_camera
 from contactflow.core.errors import FileFormatError, ValidationError
 from contactflow.core.io import load_flow
 from contactflow.data.readers.registry import episode_length, open_dataset
@@ -282,7 +283,11 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
         stream = episode.camera_stream(c.camera)
         frames = [start + i * c.frame_stride for i in range(c.num_frames)]
         span = (c.num_frames - 1) * c.frame_stride + 1
-        flow = self._flow(episode).crop(start, span).resample(c.frame_stride)
+        flow = self._flow(episode)
+        if c.flow_dir is not None:  # the flow is rasterized through the stream's camera: it must be the flow's
+            check_same_camera(flow.camera, stream.camera, self._extraction_file(eid, "flow"),
+                              f"data.flow_dir (camera {stream.name})")
+        flow = flow.crop(start, span).resample(c.frame_stride)
         rgb = np.stack([np.asarray(stream.rgb[t]) for t in frames])
         agent = self._agent_masks(episode, stream, frames)
         self._mask_origins[index] = self._mask_origin

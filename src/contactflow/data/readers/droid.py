@@ -234,10 +234,8 @@ def check_principal_point(camera: Camera, field_name: str, calib_size: tuple[int
     w, h = camera.width, camera.height
     if not (0.25 * w <= cx + 0.5 <= 0.75 * w and 0.25 * h <= cy + 0.5 <= 0.75 * h):
         raise ValidationError(
-            field_name, f"a principal point near the centre of the {w}x{h} frames (intrinsics for "
-            f"{calib_size[0]}x{calib_size[1]} images, scaled; if they refer to another size, give it with "
-            "DroidConfig.intrinsics_size / --intrinsics-size WxH or 'width'/'height' in intrinsics.json)",
-            f"principal point ({cx:.1f}, {cy:.1f})", source)
+            field_name, f"intrinsics for {calib_size[0]}x{calib_size[1]} images (else --intrinsics-size WxH) "
+            f"with a principal point near the centre of the {w}x{h} frames", f"({cx:.1f}, {cy:.1f})", source)
 
 
 # ---------------------------------------------------------------------- user calibration files

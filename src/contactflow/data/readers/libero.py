@@ -38,7 +38,6 @@ from __future__ import annotations
 import json
 import re
 import xml.etree.ElementTree as ElementTree
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -46,12 +45,16 @@ import numpy as np
 from contactflow.core.camera import Camera
 from contactflow.core.errors import FileFormatError, ValidationError, require
 from contactflow.core.transforms import pose_from_axis_angle, pose_from_pos_quat
-from contactflow.core.validate import check_array
+from contactflow.data.calibration import (  # noqa: F401 (CameraCalibration, read_calibration: re-exported)
+    CALIBRATION_FORMAT,
+    CALIBRATION_VERSION,
+    CameraCalibration,
+    read_calibration,
+)
 from contactflow.data.embodiments import EMBODIMENTS
 from contactflow.data.episode import CameraStream, Episode, RobotTrack
 from contactflow.data.frames import ArrayFrames
 from contactflow.data.lerobot import NOMINAL_FOV_Y_DEG
-from contactflow.data.sidecar import read_json
 
 PANDA_OPEN_WIDTH = 0.08
 """Finger gap of robosuite's Panda gripper when fully open: 2 x 0.04 m joint range, meters."""
@@ -70,99 +73,7 @@ RIGHT_HAND_TO_GRIP_SITE = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0
 """Rotation of robosuite's Panda ``gripper0_grip_site`` in the ``robot0_right_hand`` body frame
 (-90 degrees about z), measured in robosuite 1.4.1 (``libero/measurements.json`` of the upstream
 fixture: ``T_body_site``); ``ee_states``' axis-angle is the body's orientation."""
-CALIBRATION_FORMAT = "contactflow.libero_calibration"
-CALIBRATION_VERSION = 1
 _DEMO = re.compile(r"^demo_(\d+)$")
-
-
-@dataclass(frozen=True)
-class CameraCalibration:
-    """One camera's calibration for LIBERO images (upright, i.e. after the flip).
-
-    Attributes:
-        K: (3, 3) intrinsics in the pixel-center convention.
-        width: image width K refers to (rescaled when the frames differ).
-        height: image height K refers to.
-        T_world_cam: (4, 4) camera -> world, OpenCV axes, for a static camera; or None.
-        T_ee_cam: (4, 4) camera pose in the end-effector (``grip_site``) frame for a camera on the
-            hand (per-frame poses = ``ee_pose @ T_ee_cam``); or None.
-        depth_near: near plane of robosuite's depth buffer, m (``model.vis.map.znear *
-            model.stat.extent``); with ``depth_far`` it turns ``<camera>_depth`` into meters.
-        depth_far: far plane, m (``model.vis.map.zfar * model.stat.extent``).
-    """
-
-    K: np.ndarray
-    width: int
-    height: int
-    T_world_cam: np.ndarray | None = None
-    T_ee_cam: np.ndarray | None = None
-    depth_near: float | None = None
-    depth_far: float | None = None
-
-
-def read_calibration(source: str | Path | dict) -> dict[str, CameraCalibration]:
-    """Parse a LIBERO calibration JSON (file or dict) into camera name -> CameraCalibration.
-
-    Format::
-
-        {"format": "contactflow.libero_calibration", "version": 1,
-         "cameras": {"agentview": {"K": [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], "width": 128,
-                                   "height": 128, "T_world_cam": 4x4, "pixel_origin": "corner"},
-                     "eye_in_hand": {"K": ..., "width": 128, "height": 128, "T_ee_cam": 4x4}}}
-
-    ``pixel_origin`` "corner" (robosuite's ``get_camera_intrinsic_matrix``: principal point at
-    ``W / 2``) shifts cx, cy by -0.5 into our pixel-center convention; "center" (default) keeps K.
-    Camera names may carry the ``_rgb`` suffix of the HDF5 keys.
-    """
-    path = None
-    if not isinstance(source, dict):
-        path = Path(source)
-        source = read_json(path)
-    where = path or "calibration"
-    if source.get("format") != CALIBRATION_FORMAT:
-        raise FileFormatError(where, f"not a LIBERO calibration (format {source.get('format')!r}, "
-                                     f"expected {CALIBRATION_FORMAT!r})")
-    if source.get("version") != CALIBRATION_VERSION:
-        raise FileFormatError(where, f"unsupported calibration version {source.get('version')!r}")
-    cams = source.get("cameras")
-    if not isinstance(cams, dict) or not cams:
-        raise FileFormatError(where, "missing entry 'cameras' (camera name -> calibration)")
-    out = {}
-    for name, entry in cams.items():
-        f = f"cameras.{name}"
-        if not isinstance(entry, dict):
-            raise ValidationError(f, "an object", type(entry).__name__, where)
-        for key in ("K", "width", "height"):
-            if key not in entry:
-                raise ValidationError(f"{f}.{key}", "present", "missing", where)
-        K = check_array(f"{f}.K", entry["K"], (3, 3), dtype=np.float64, source=where).copy()
-        origin = entry.get("pixel_origin", "center")
-        if origin not in ("center", "corner"):
-            raise ValidationError(f"{f}.pixel_origin", "'center' or 'corner'", repr(origin), where)
-        if origin == "corner":
-            K[0, 2] -= 0.5
-            K[1, 2] -= 0.5
-        static = entry.get("T_world_cam")
-        mounted = entry.get("T_ee_cam")
-        if (static is None) == (mounted is None):
-            raise ValidationError(f"{f}", "exactly one of T_world_cam (static) or T_ee_cam (on the hand)",
-                                  f"keys {sorted(entry)}", where)
-        key = "T_world_cam" if static is not None else "T_ee_cam"
-        pose = check_array(f"{f}.{key}", static if static is not None else mounted, (4, 4), dtype=np.float64,
-                           source=where)
-        near, far = entry.get("depth_near"), entry.get("depth_far")
-        if (near is None) != (far is None) or (near is not None and not 0 < float(near) < float(far)):
-            raise ValidationError(f"{f}.depth_near/depth_far", "both or neither, 0 < near < far (meters)",
-                                  f"{near!r} / {far!r}", where)
-        cal = CameraCalibration(K, int(entry["width"]), int(entry["height"]),
-                                pose if static is not None else None, pose if mounted is not None else None,
-                                None if near is None else float(near), None if far is None else float(far))
-        try:  # K and the pose must make a valid camera (positive focal lengths, rigid pose)
-            Camera(cal.K, cal.width, cal.height, pose)
-        except ValidationError as exc:
-            raise ValidationError(f"{f}.{exc.field.split('.')[-1]}", exc.expected, exc.found, where) from exc
-        out[name[:-4] if name.endswith("_rgb") else name] = cal
-    return out
 
 
 def gripper_state_from_fingers(gripper_states: np.ndarray, open_width: float = PANDA_OPEN_WIDTH

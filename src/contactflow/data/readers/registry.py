@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from contactflow.core.errors import FileFormatError, ValidationError
+from contactflow.data.calibration import calibrate_episode, read_calibration
 from contactflow.data.lerobot import LeRobotDataset
 from contactflow.data.readers.droid import (
     DroidConfig,
@@ -81,9 +82,10 @@ def open_dataset(path: str | Path, format: str | None = "auto", *, calibration=N
     Args:
         path: dataset folder or file.
         format: one of ``FORMATS``; ``auto`` (or None) detects it (``detect_format``).
-        calibration: the calibration the format needs from the user: LIBERO's calibration JSON
-            (``libero.read_calibration``), DROID's ``intrinsics.json`` (``DroidConfig.intrinsics_path``).
-            LeRobot datasets take none (ours carry theirs in the sidecars).
+        calibration: the calibration the format needs from the user: for LIBERO and LeRobot
+            datasets a calibration JSON (``data.calibration.read_calibration``; static cameras only
+            for LeRobot unless it records ``observation.ee_pose``), for DROID its ``intrinsics.json``
+            (``DroidConfig.intrinsics_path``). Ours (``contactflow``) carry theirs in the sidecars.
         extrinsics: DROID's ``cam2base_extrinsics.json`` (``DroidConfig.extrinsics_path``).
         intrinsics_size: DROID: ``(width, height)`` the intrinsics refer to when they do not say
             (``DroidConfig.intrinsics_size``; default 1280x720).
@@ -130,15 +132,16 @@ def _open(path, fmt: str, calibration, extrinsics, options: dict):
     elif extrinsics is not None:
         raise ValidationError("extrinsics", f"none for a {fmt} dataset (DROID only)", repr(str(extrinsics)))
     elif calibration is not None:
-        if fmt != "libero":
-            raise ValidationError("calibration", f"none for a {fmt} dataset (LeRobot datasets carry no "
-                                                 "user calibration; ours have it in the sidecars)",
-                                  repr(str(calibration)))
+        if fmt not in ("libero", "lerobot"):
+            raise ValidationError("calibration", f"none for a {fmt} dataset (ours carry their calibration in "
+                                                 "the sidecars)", repr(str(calibration)))
         options["calibration"] = calibration
     if fmt in ("lerobot", "contactflow"):
+        cal = options.pop("calibration", None)
         if options:
             raise ValidationError("options", "none for LeRobot datasets", f"{sorted(options)}")
-        return LeRobotDataset(path)
+        ds = LeRobotDataset(path)
+        return ds if cal is None else CalibratedDataset(ds, cal)
     if fmt == "droid_lerobot":
         return DroidLeRobotDataset(path, **options)
     if fmt == "droid_raw":
@@ -148,6 +151,32 @@ def _open(path, fmt: str, calibration, extrinsics, options: dict):
     if fmt == "oakink2":
         return OakInk2Dataset(path, **options)
     return LiberoDataset(path, **options)
+
+
+class CalibratedDataset:
+    """A reader whose episodes' cameras get a user calibration (``data.calibration``): LeRobot
+    datasets, which store no camera model."""
+
+    def __init__(self, dataset, calibration):
+        self.dataset = dataset
+        self.source = calibration if isinstance(calibration, (str, Path)) else "calibration"
+        self.calibration = read_calibration(calibration)
+
+    def __getattr__(self, name):
+        return getattr(self.dataset, name)
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __iter__(self):
+        for i in range(len(self)):
+            yield self.load_episode(i)
+
+    def load_episode(self, index_or_id):
+        return calibrate_episode(self.dataset.load_episode(index_or_id), self.calibration, self.source)
+
+    def __repr__(self) -> str:
+        return f"CalibratedDataset({self.dataset!r}, {str(self.source)!r})"
 
 
 class _TransformedFrames:
@@ -207,7 +236,9 @@ class TransformedDataset:
 
 def episode_length(dataset, index_or_id) -> int:
     """Frames of one episode, from the metadata where the reader has it (no frames decoded)."""
-    inner = dataset.dataset if isinstance(dataset, TransformedDataset) else dataset
+    inner = dataset
+    while isinstance(inner, (TransformedDataset, CalibratedDataset)):
+        inner = inner.dataset
     if hasattr(inner, "entry"):
         return int(inner.entry(index_or_id).length)
     if hasattr(inner, "episode_length"):
