@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from contactflow.core.errors import ValidationError
+from contactflow.core.errors import FileFormatError, ValidationError
 from contactflow.core.transforms import pose_from_euler6
 from contactflow.data.readers import detect_format, open_dataset
 
@@ -158,5 +158,38 @@ def test_image_transform_flips_every_frame_and_is_recorded():
     np.testing.assert_array_equal(np.asarray(ep.cameras["wrist"].rgb[4]), flipped)
     with pytest.raises(ValidationError, match="image_transform"):
         open_dataset(LEROBOT / "lerobot_v30_plain", image_transform="rot90")
-    with pytest.raises(ValidationError, match="calibration"):
+    with pytest.raises(FileFormatError, match="cal.json: file not found"):  # LeRobot takes a calibration file
         open_dataset(LEROBOT / "lerobot_v30_plain", calibration="cal.json")
+
+
+def test_lerobot_written_dataset_takes_a_calibration_per_camera_and_rejects_what_it_cannot_use(tmp_path):
+    root, user = LEROBOT / "lerobot_v30_plain", LEROBOT / "user_inputs"
+    cal = json.loads((user / "calibration.json").read_text())
+    ep = open_dataset(root, calibration=user / "calibration.json").load_episode(0)
+    front = ep.cameras["front"]
+    assert front.calibrated and not ep.cameras["wrist"].calibrated  # only the camera the file names
+    np.testing.assert_allclose(front.camera.K, cal["cameras"]["front"]["K"])
+    np.testing.assert_allclose(front.camera.T_world_cam, cal["cameras"]["front"]["T_world_cam"])
+    assert ep.metadata["uncalibrated_cameras"] == ["wrist"] and ep.metadata["calibrated"] is False
+
+    def bad(edit):
+        c = json.loads(json.dumps(cal))
+        edit(c["cameras"])
+        path = tmp_path / "bad.json"
+        path.write_text(json.dumps(c))
+        return path
+
+    cases = {"cameras.frnt": lambda cams: cams.update(frnt=cams.pop("front")),  # a typo
+             "T_ee_cam": lambda cams: cams["front"].update(T_ee_cam=cams["front"].pop("T_world_cam")),
+             "depth_near": lambda cams: cams["front"].update(depth_near=0.01, depth_far=5.0)}
+    for field, edit in cases.items():
+        path = bad(edit)
+        with pytest.raises(ValidationError, match=field) as info:
+            open_dataset(root, calibration=path).load_episode(0)
+        assert str(path) in str(info.value)
+    with pytest.raises(ValidationError, match="DROID only"):
+        open_dataset(root, intrinsics_size="128x72")
+    with pytest.raises(ValidationError, match="WIDTHxHEIGHT"):
+        open_dataset(DROID, intrinsics_size="128")
+    with pytest.raises(ValidationError, match="embodiment"):
+        open_dataset(DROID, embodiment="no_such_robot")
