@@ -133,8 +133,9 @@ def _open(path, fmt: str, calibration, extrinsics, options: dict):
         raise ValidationError("extrinsics", f"none for a {fmt} dataset (DROID only)", repr(str(extrinsics)))
     elif calibration is not None:
         if fmt not in ("libero", "lerobot"):
-            raise ValidationError("calibration", f"none for a {fmt} dataset (ours carry their calibration in "
-                                                 "the sidecars)", repr(str(calibration)))
+            raise ValidationError("calibration", f"none for a {fmt} dataset (it carries its own calibration; "
+                                                 "--calibration is for LIBERO, LeRobot and DROID)",
+                                  repr(str(calibration)))
         options["calibration"] = calibration
     if fmt in ("lerobot", "contactflow"):
         cal = options.pop("calibration", None)
