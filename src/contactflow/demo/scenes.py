@@ -29,7 +29,7 @@ FRAMINGS = {
               WorkspaceRanges(object_y=(-0.15, 0.15), tray_y=(-0.2, 0.2), min_separation=0.2, tray_scale=0.35)),
 }
 """Camera and placement of the demo scenes, by name."""
-DEMO_FRAMING = "wide"
+DEMO_FRAMING = "close"
 """The framing the committed demo models were trained on (``contactflow demo`` and ``verify`` default)."""
 
 

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import torch
 
+from contactflow.core.atomic import TMP_MARKER
 from contactflow.core.errors import FileFormatError, ValidationError
 from contactflow.model.world_model import MANIFEST, ContactFlowWorldModel
 
@@ -170,7 +171,7 @@ Contact-flow-conditioned world model (`contactflow`), preset `{preset.name}` ({p
 
 ```python
 import contactflow
-wm = contactflow.load_world_model("{Path(path).name}")   # or the folder's path
+wm = contactflow.load_world_model("{Path(path).name.split(TMP_MARKER)[0]}")   # or the folder's path
 video = wm.imagine(first_frame, flow, camera)            # (T, H, W, 3) uint8
 ```
 
