@@ -21,11 +21,14 @@ from contactflow.data.readers.droid import (
     is_droid_lerobot,
 )
 from contactflow.data.readers.libero import LiberoDataset, is_libero_file
+from contactflow.data.readers.agibot import AgiBotDataset, is_agibot_root
 from contactflow.data.readers.oakink2 import OakInk2Dataset, is_oakink2_root
+from contactflow.data.readers.rlbench import RLBenchDataset, is_rlbench_root
 from contactflow.data.readers.taco import TacoDataset, is_taco_root
 from contactflow.data.sidecar import read_json
 
-FORMATS = ("auto", "lerobot", "contactflow", "droid_lerobot", "droid_raw", "libero", "taco", "oakink2")
+FORMATS = ("auto", "lerobot", "contactflow", "droid_lerobot", "droid_raw", "libero", "taco", "oakink2",
+           "rlbench", "agibot")
 """``contactflow`` is a LeRobot v3.0 dataset with our sidecars (read by the same class)."""
 
 HUMAN_FORMATS = ("taco", "oakink2")
@@ -39,7 +42,10 @@ def detect_format(path: str | Path) -> str:
     DROID's own columns, ``contactflow`` when it has our sidecar index); a folder holding
     ``trajectory.h5`` next to ``metadata_<id>.json`` (itself or below) is raw DROID; an HDF5 file
     with ``/data/demo_<i>`` groups, or a folder of them, is LIBERO; a folder with ``Hand_Poses/``
-    and ``Allocentric_Camera_Parameters/`` is TACO; one with ``anno_preview/*.pkl`` is OakInk2.
+    and ``Allocentric_Camera_Parameters/`` is TACO; one with ``anno_preview/*.pkl`` is OakInk2; one
+    holding ``[<task>/]variation<N>/episodes/episode<K>/low_dim_obs.pkl`` (or that file itself) is
+    RLBench; one with ``observations/`` and ``proprio_stats/<task>/<episode>/proprio_stats.h5`` is
+    AgiBot World.
     """
     path = Path(path)
     if not path.exists():
@@ -59,6 +65,10 @@ def detect_format(path: str | Path) -> str:
         return "taco"
     if is_oakink2_root(path):
         return "oakink2"
+    if is_rlbench_root(path):
+        return "rlbench"
+    if is_agibot_root(path):
+        return "agibot"
     hdf5 = sorted(p for p in path.iterdir() if p.suffix in (".hdf5", ".h5"))
     if hdf5 and all(is_libero_file(p) for p in hdf5):
         return "libero"
@@ -66,7 +76,8 @@ def detect_format(path: str | Path) -> str:
         return "droid_raw"
     raise FileFormatError(path, "not a recognized dataset folder (LeRobot meta/info.json, DROID "
                                 "trajectory.h5 + metadata_<id>.json, LIBERO .hdf5 files, TACO Hand_Poses/ + "
-                                "Allocentric_Camera_Parameters/, or OakInk2 anno_preview/)")
+                                "Allocentric_Camera_Parameters/, OakInk2 anno_preview/, RLBench variation<N>/episodes/"
+                                "episode<K>/low_dim_obs.pkl, or AgiBot World observations/ + proprio_stats/)")
 
 
 IMAGE_TRANSFORMS = {"none": lambda a: a, "vflip": lambda a: a[::-1], "hflip": lambda a: a[:, ::-1],
@@ -94,11 +105,13 @@ def open_dataset(path: str | Path, format: str | None = "auto", *, calibration=N
         image_transform: one of ``IMAGE_TRANSFORMS`` applied to every frame (e.g. ``"hflip"`` for
             LIBERO ports rotated by 180 degrees, docs/readers.md); None / ``"none"`` keeps them.
         **options: further reader options: for DROID ``config=DroidConfig(...)``; for LIBERO
-            ``open_width=``; for TACO ``triplets=``, ``object_model_dir=``.
+            ``open_width=``; for TACO ``triplets=``, ``object_model_dir=``; for RLBench ``base_pose=``,
+            ``fps=``; for AgiBot World ``arm=``, ``gripper_closed_at=``.
 
     Returns:
         ``LeRobotDataset``, ``DroidLeRobotDataset``, ``DroidRawDataset``, ``LiberoDataset``,
-        ``TacoDataset`` or ``OakInk2Dataset`` (one episode per camera view)
+        ``TacoDataset``, ``OakInk2Dataset`` (one episode per camera view), ``RLBenchDataset`` or
+        ``AgiBotDataset``
         (wrapped in ``TransformedDataset`` when ``image_transform`` is given). Every reader has
         ``len``, ``episode_ids`` and ``load_episode``; ``episode_length(ds, key)`` gives a
         length without decoding frames.
@@ -151,6 +164,10 @@ def _open(path, fmt: str, calibration, extrinsics, options: dict):
         return TacoDataset(path, **options)
     if fmt == "oakink2":
         return OakInk2Dataset(path, **options)
+    if fmt == "rlbench":
+        return RLBenchDataset(path, **options)
+    if fmt == "agibot":
+        return AgiBotDataset(path, **options)
     return LiberoDataset(path, **options)
 
 
