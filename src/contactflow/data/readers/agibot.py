@@ -224,7 +224,8 @@ class AgiBotDataset:
         if np.any(norms < 1e-6):
             raise ValidationError("state/end/orientation", "unit quaternions (x, y, z, w)",
                                   f"norm {norms.min():.3g} at step {int(norms.argmin())}", path)
-        ee_pose = np.stack([pose_from_pos_quat(p, q / np.linalg.norm(q)) for p, q in zip(end_pos[:, a], end_quat[:, a])])
+        ee_pose = np.stack([pose_from_pos_quat(p, q / np.linalg.norm(q))
+                            for p, q in zip(end_pos[:, a], end_quat[:, a])])
         robot = RobotTrack(EMBODIMENT, "", JOINT_NAMES, joints, state, np.eye(4), None, ee_pose)
         timestamps = None
         if stamps is not None and stamps.shape == (T,) and np.all(np.diff(stamps.astype(np.float64)) > 0):
@@ -281,7 +282,8 @@ class AgiBotDataset:
             depth = self._depth(obs / "depth", name, T, h, w)
             cameras[name] = CameraStream(name, camera, frames, depth=depth, poses=None if static else poses)
         if not cameras:
-            raise FileFormatError(videos, f"no pinhole camera video ({', '.join(c + '_color.mp4' for c in PINHOLE_CAMERAS)})")
+            names = ", ".join(c + "_color.mp4" for c in PINHOLE_CAMERAS)
+            raise FileFormatError(videos, f"no pinhole camera video ({names})")
         return cameras, uncalibrated, not_read
 
     @staticmethod

@@ -13,6 +13,7 @@ import numpy as np
 from contactflow.core.errors import FileFormatError, ValidationError
 from contactflow.data.calibration import calibrate_episode, read_calibration
 from contactflow.data.lerobot import LeRobotDataset
+from contactflow.data.readers.agibot import AgiBotDataset, is_agibot_root
 from contactflow.data.readers.droid import (
     DroidConfig,
     DroidLeRobotDataset,
@@ -21,7 +22,6 @@ from contactflow.data.readers.droid import (
     is_droid_lerobot,
 )
 from contactflow.data.readers.libero import LiberoDataset, is_libero_file
-from contactflow.data.readers.agibot import AgiBotDataset, is_agibot_root
 from contactflow.data.readers.oakink2 import OakInk2Dataset, is_oakink2_root
 from contactflow.data.readers.rlbench import RLBenchDataset, is_rlbench_root
 from contactflow.data.readers.taco import TacoDataset, is_taco_root

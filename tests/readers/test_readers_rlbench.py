@@ -1,0 +1,228 @@
+"""RLBench reader against the fixture in RLBench's dataset_generator layout (tests/fixtures/upstream/
+rlbench: written to that layout by our script, not by RLBench, which needs CoppeliaSim).
+
+The camera check reproduces PyRep's ``VisionSensor.pointcloud_from_depth_and_camera_params``
+(RLBench's own depth -> world points) from its published formula, independently of the reader.
+"""
+
+import json
+import pickle
+import shutil
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from contactflow.core.errors import FileFormatError, ValidationError
+from contactflow.data.embodiments import get_embodiment
+from contactflow.data.readers import detect_format, open_dataset
+from contactflow.data.readers.rlbench import RLBENCH_ALLOWED, RLBenchUnpickler, load_rlbench_pickle
+
+ROOT = Path(__file__).resolve().parents[1] / "fixtures" / "upstream" / "rlbench" / "rlbench_data"
+EP = ROOT / "pick_up_cube" / "variation0" / "episodes" / "episode0"
+TRUTH = json.loads((ROOT / "fixture_truth.json").read_text())
+
+
+def pyrep_pointcloud(depth, extrinsics, intrinsics):
+    """PyRep's pointcloud_from_depth_and_camera_params: pixel (u = column, v = row) times depth
+    through inv([K @ [R^T | -R^T C]; 0 0 0 1])."""
+    h, w = depth.shape
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    pc = np.stack([u, v, np.ones_like(u)], -1) * depth[..., None]
+    R, C = extrinsics[:3, :3], extrinsics[:3, 3:]
+    P = np.concatenate([intrinsics @ np.concatenate([R.T, -R.T @ C], 1), [[0, 0, 0, 1]]])
+    Pinv = np.linalg.inv(P)[:3]
+    return np.einsum("ij,hwj->hwi", Pinv, np.concatenate([pc, np.ones((h, w, 1))], -1))
+
+
+@pytest.fixture(scope="module")
+def ds():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return open_dataset(ROOT)
+
+
+@pytest.fixture(scope="module")
+def ep(ds):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return ds.load_episode(0)
+
+
+def test_detected_at_the_root_task_and_episode_levels():
+    for p in (ROOT, ROOT / "pick_up_cube", EP):
+        assert detect_format(p) == "rlbench"
+    assert open_dataset(EP).episode_ids == ["pick_up_cube/variation0/episode0"]
+
+
+def test_lengths_language_and_ids(ds, ep):
+    assert len(ds) == 1 and ds.episode_ids == ["pick_up_cube/variation0/episode0"]
+    assert ds.episode_length(0) == 6 and ep.num_frames == 6
+    assert ep.language == "pick up the red cube"
+    assert ep.metadata["rlbench"]["descriptions"] == ["pick up the red cube", "grasp the red block"]
+    assert ep.fps == 20.0 and ep.success is True
+    assert sorted(ep.cameras) == ["front", "wrist"]
+
+
+def test_the_fixture_pickle_names_rlbench_classes_and_numpy_1_globals():
+    recorded = []
+
+    class Recording(RLBenchUnpickler):
+        def find_class(self, module, name):
+            recorded.append((module, name))
+            return super().find_class(module, name)
+
+    with open(EP / "low_dim_obs.pkl", "rb") as f:
+        Recording(f, EP).load()
+    assert ("rlbench.demo", "Demo") in recorded and ("rlbench.backend.observation", "Observation") in recorded
+    assert ("numpy.core.multiarray", "_reconstruct") in recorded  # written with numpy 1.x, as RLBench's files
+    assert set(recorded) <= set(RLBENCH_ALLOWED)
+
+
+def test_camera_model_matches_pyreps_own_point_cloud(ep):
+    obs = load_rlbench_pickle(EP / "low_dim_obs.pkl").state["_observations"]
+    for cam in ("front", "wrist"):
+        stream = ep.cameras[cam]
+        for t in (0, 5):
+            misc = obs[t].state["misc"]
+            depth = np.asarray(stream.depth[t], np.float64)
+            ref = pyrep_pointcloud(depth, misc[f"{cam}_camera_extrinsics"], misc[f"{cam}_camera_intrinsics"])
+            camera = stream.camera if stream.poses is None else stream.camera.with_pose(stream.poses[t])
+            h, w = depth.shape
+            v, u = np.mgrid[0:h, 0:w].reshape(2, -1).astype(np.float64)
+            # our pixel-center convention: PyRep's integer u sits half a pixel before ours
+            pts = camera.cam_to_world(camera.unproject(np.stack([u - 0.5, v - 0.5], 1), depth.reshape(-1)))
+            assert np.abs(pts - ref.reshape(-1, 3)).max() < 1e-6
+    K = ep.cameras["front"].camera.K
+    assert K[0, 0] > 0 and K[1, 1] > 0 and K[0, 2] == pytest.approx(31.5)  # 64 / 2 - 0.5
+
+
+def test_depth_is_near_plus_d_times_far_minus_near_and_the_cube_projects_onto_red(ep):
+    front = ep.cameras["front"]
+    z = np.asarray(front.depth[0])
+    assert 0.5 < np.nanmin(z) and np.nanmax(z) < 4.5
+    # the cube center, projected with the reader's camera, lands on red cube pixels
+    uv, _ = front.camera.project(front.camera.world_to_cam(np.array([TRUTH["cube_center_world"]])))
+    r, c, inside = front.camera.pixel_of(uv)
+    assert inside[0]
+    px = front.rgb[0][r[0], c[0]]
+    assert px[0] > 180 and px[1] < 80
+    # and the depth there lies between the cube's top face and its center along the ray
+    center_cam = front.camera.world_to_cam(np.array([TRUTH["cube_center_world"]]))[0]
+    assert center_cam[2] - 0.05 < z[r[0], c[0]] < center_cam[2]
+    # the wrist camera moves: per-frame poses
+    assert ep.cameras["wrist"].poses is not None and not np.allclose(ep.cameras["wrist"].poses[0],
+                                                                   ep.cameras["wrist"].poses[5])
+
+
+def test_masks_decode_to_the_object_handles(ep):
+    seg = np.asarray(ep.cameras["front"].segmentation[0])
+    assert set(np.unique(seg)) == {TRUTH["handles"]["table"], TRUTH["handles"]["cube"]}
+    red = ep.cameras["front"].rgb[0][..., 0] > 180
+    assert np.all(seg[red] == TRUTH["handles"]["cube"])
+    assert ep.cameras["front"].segmentation_labels[85] == "handle/85"
+
+
+def test_robot_state(ep):
+    r = ep.robot
+    assert r.embodiment == "panda" and r.joint_names[-1] == "panda_finger_joint1"
+    assert r.joint_positions.shape == (6, 8)
+    assert r.joint_positions[0, 3] == pytest.approx(-2.0) and r.joint_positions[0, 7] == pytest.approx(0.04)
+    np.testing.assert_allclose(r.gripper_state, [0.0, 0.1, 0.2, 0.3, 0.4, 0.5], atol=1e-9)
+    np.testing.assert_allclose(r.gripper_width, 0.08 * (1 - np.array([0.0, 0.1, 0.2, 0.3, 0.4, 0.5])), atol=1e-9)
+    np.testing.assert_allclose(r.ee_pose[0, :3, 3], [0.30, 0.05, 1.05])
+    np.testing.assert_allclose(r.ee_pose[0, :3, :3], np.diag([1.0, -1.0, -1.0]), atol=1e-12)
+    assert ep.metadata["rlbench"]["base_pose_known"] is False
+    spec = get_embodiment(r.embodiment)  # registered: extraction runs forward kinematics on it
+    assert set(spec.arm_joints) | {"panda_finger_joint1"} == set(r.joint_names)
+
+
+def test_missing_base_pose_warns_and_a_given_one_is_used():
+    with pytest.warns(UserWarning, match="base_pose"):
+        open_dataset(ROOT).load_episode(0)
+    base = np.eye(4)
+    base[:3, 3] = [-0.3, 0.0, 0.752]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        ep = open_dataset(ROOT, base_pose=base).load_episode(0)
+    np.testing.assert_allclose(ep.robot.T_world_base, base)
+    assert ep.metadata["rlbench"]["base_pose_known"] is True
+
+
+class Evil:
+    def __reduce__(self):
+        return (print, ("pwned",))
+
+
+def _copy(tmp_path) -> Path:
+    dst = tmp_path / "rl"
+    shutil.copytree(ROOT, dst)
+    return dst / "pick_up_cube" / "variation0" / "episodes" / "episode0"
+
+
+def test_a_pickle_naming_anything_else_is_refused_naming_file_and_global(tmp_path, capsys):
+    ep = _copy(tmp_path)
+    with open(ep / "low_dim_obs.pkl", "wb") as f:
+        pickle.dump([Evil()], f)
+    with pytest.raises(FileFormatError, match=r"low_dim_obs\.pkl.*builtins\.print.*not on the RLBench allow-list"):
+        open_dataset(tmp_path / "rl").load_episode(0)
+    assert "pwned" not in capsys.readouterr().out
+
+
+def test_bad_inputs_give_one_line_errors_naming_file_and_field(tmp_path):
+    ep = _copy(tmp_path)
+    (ep / "front_rgb" / "3.png").unlink()
+    with pytest.raises(FileFormatError, match=r"front_rgb: expected 6 images .*missing \['3.png'\]"):
+        open_dataset(tmp_path / "rl", base_pose=np.eye(4)).load_episode(0)
+    (ep / "low_dim_obs.pkl").write_bytes(b"not a pickle")
+    with pytest.raises(FileFormatError, match=r"low_dim_obs\.pkl: not a readable RLBench pickle"):
+        open_dataset(tmp_path / "rl", base_pose=np.eye(4)).load_episode(0)
+    with pytest.raises(ValidationError, match="base_pose"):
+        open_dataset(tmp_path / "rl", base_pose=np.eye(3))
+    with pytest.raises(ValidationError, match="calibration"):
+        open_dataset(ROOT, calibration="x.json")
+
+
+def test_a_missing_joint_field_names_the_observation(tmp_path):
+    ep = _copy(tmp_path)
+    demo = load_rlbench_pickle(ep / "low_dim_obs.pkl")
+    assert demo.state["_observations"][2].state["joint_positions"] is not None
+    # rewrite the file without joint_positions in observation 2, keeping the class paths
+    raw = (ep / "low_dim_obs.pkl").read_bytes()
+    assert raw.count(b"joint_positions") >= 1
+    sys_modules = __import__("sys").modules
+    import types
+    mods = {n: types.ModuleType(n) for n in ("rlbench", "rlbench.demo", "rlbench.backend",
+                                             "rlbench.backend.observation")}
+
+    class Observation:
+        pass
+
+    class Demo:
+        pass
+
+    Observation.__module__, Observation.__qualname__ = "rlbench.backend.observation", "Observation"
+    Demo.__module__, Demo.__qualname__ = "rlbench.demo", "Demo"
+    mods["rlbench.demo"].Demo, mods["rlbench.backend.observation"].Observation = Demo, Observation
+    saved = {n: sys_modules.get(n) for n in mods}
+    sys_modules.update(mods)
+    try:
+        obs = []
+        for o in demo.state["_observations"]:
+            x = Observation()
+            x.__dict__.update(o.state)
+            obs.append(x)
+        obs[2].__dict__.pop("joint_positions")
+        d = Demo()
+        d.__dict__.update({"_observations": obs, "random_seed": None, "num_reset_attempts": None})
+        with open(ep / "low_dim_obs.pkl", "wb") as f:
+            pickle.dump(d, f)
+    finally:
+        for n, m in saved.items():
+            if m is None:
+                sys_modules.pop(n, None)
+            else:
+                sys_modules[n] = m
+    with pytest.raises(FileFormatError, match=r"low_dim_obs\.pkl: observation 2 has no 'joint_positions'"):
+        open_dataset(tmp_path / "rl", base_pose=np.eye(4)).load_episode(0)
