@@ -26,3 +26,17 @@ def test_evaluate_carry_scores_every_row_and_copying_frame_0_finds_the_unmoved_c
     saved = json.loads((out / "results.json").read_text())
     assert set(saved["panda"]["summary"]) == {"cf", "copy frame 0", "VAE round trip (cf)"}
     assert (out / "results.md").read_text().count("| cf |") == 1
+
+
+def test_the_committed_codec_round_trip_passes_the_trackers_bar(tmp_path):
+    """Issue 17 (1): on the codec's round trip of the truth the tracker finds the cube in >= 95% of
+    frames within 2 px (the learned v1 VAE found it in 64%, 4.8 px off). One held-out clip."""
+    held = tmp_path / "held"
+    assert main(["demo-model", "data", "--out", str(held), "--episodes", "1", "--first-seed", "1001",
+                 "--no-progress"]) == 0
+    clips = carry_clips(held, 64, 64)
+    model = ContactFlowWorldModel.from_pretrained(MODELS_DIR / "demo_contactflow")
+    r = evaluate_carry({"cf": model}, clips, steps=1, progress=False)
+    rt = r["per_clip"][0]["VAE round trip (cf)"]
+    assert rt["n_visible"] >= 8
+    assert rt["detection_rate"] >= 0.95 and rt["centroid_error_px"] <= 2.0, rt
