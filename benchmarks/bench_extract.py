@@ -25,8 +25,11 @@ def _episodes(quick: bool):
 
     embs = ("panda",) if quick else ("panda", "kuka_wsg50")
     frames = 17 if quick else 41
-    return [simulate_episode(SimConfig(embodiment=e, num_frames=frames, failure_rate=0.0, distractors=(0, 0)), seed=3)
-            for e in embs]
+    # seeds whose 41-frame episode every backend set extracts to the end (Kuka seed 3's grasp comes too
+    # late for oracle_masks: no_contact, which would time a skipped run)
+    seeds = {"panda": 3, "kuka_wsg50": 4}
+    return [simulate_episode(SimConfig(embodiment=e, num_frames=frames, failure_rate=0.0, distractors=(0, 0)),
+                             seed=seeds[e]) for e in embs]
 
 
 def _raycast_render_seconds(ep, frames) -> float:
