@@ -3,8 +3,12 @@
 Baselines measured in the same run:
 
 - PSNR / SSIM: scikit-image's ``peak_signal_noise_ratio`` / ``structural_similarity`` with the same
-  settings (Gaussian window, sigma 1.5, population covariance) on the same frames;
-  the masked variants are compared with scikit-image's unmasked call (which cannot mask).
+  settings (Gaussian window, sigma 1.5, population covariance) on the same frames, timed
+  interleaved with ours (round-robin, best of N) so that both see the same load; the masked
+  variants are compared with scikit-image's unmasked call (which cannot mask). Ours: the default
+  CPU backend (OpenCV) at 1 thread, the same at 2 threads (frames in parallel; scikit-image stays at
+  1), and the torch backend (CUDA's code, on the CPU) for reference. Each note gives the load
+  average of the (shared) machine.
 - LPIPS: the full-size AlexNet (and, without --quick, VGG16) with *random* weights (the real
   weights are not on this machine; the cost is the same), against the bare trunk forward on both
   images, i.e. the floor that the LPIPS heads, normalization and upsampling add to.
@@ -18,11 +22,13 @@ Baselines measured in the same run:
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import scipy.linalg
 import torch
 
-from benchmarks import best_time, result
+from benchmarks import best_time, best_times, result
 from contactflow.metrics.dreamsim import RandomEmbedder, dreamsim_frames
 from contactflow.metrics.features import RandomImageEncoder, RandomVideoEncoder
 from contactflow.metrics.fid import fid
@@ -63,34 +69,74 @@ def _bench_lpips(net_name: str, pred, gt, valid, size: str) -> dict:
                   "full-size architecture, random weights, 1 thread")
 
 
+def _load() -> str:
+    return "load average %.1f/%.1f/%.1f on %d cores" % (*os.getloadavg(), os.cpu_count())
+
+
+def _bench_pixel_metrics(pred, gt, valid, size: str, quick: bool) -> list[dict]:
+    """PSNR and SSIM rows: ours (OpenCV at 1 and 2 threads, torch) against scikit-image, interleaved."""
+    import cv2
+    from skimage.metrics import peak_signal_noise_ratio, structural_similarity
+
+    cv2.setNumThreads(1)  # OpenCV's own pool: off; our threads= spreads frames over Python threads
+    T = len(pred)
+
+    def sk_ssim():
+        return [structural_similarity(gt[t], pred[t], channel_axis=-1, data_range=255, gaussian_weights=True,
+                                      sigma=1.5, use_sample_covariance=False) for t in range(T)]
+
+    ref = np.array(sk_ssim())
+    ours = ssim_frames(pred, gt, threads=1)
+    if np.max(np.abs(ours - ref)) > 1e-6:
+        raise AssertionError(f"SSIM differs from scikit-image by {np.max(np.abs(ours - ref)):.2e}")
+    diff = f"max |ours - skimage| {np.max(np.abs(ours - ref)):.1e}"
+    ssim_fns = {"sk": sk_ssim,
+                "1": lambda: ssim_frames(pred, gt, threads=1),
+                "1m": lambda: ssim_frames(pred, gt, valid, threads=1),
+                "2": lambda: ssim_frames(pred, gt, threads=2),
+                "2m": lambda: ssim_frames(pred, gt, valid, threads=2),
+                "torch": lambda: ssim_frames(pred, gt, backend="torch")}
+    if quick:
+        del ssim_fns["torch"]
+    s = best_times(ssim_fns, repeats=3)
+    p = best_times({"sk": lambda: [peak_signal_noise_ratio(gt[t], pred[t], data_range=255) for t in range(T)],
+                    "u": lambda: psnr_frames(pred, gt), "m": lambda: psnr_frames(pred, gt, valid),
+                    "np": lambda: psnr_frames(pred, gt, backend="torch")}, repeats=5)
+    load = _load()
+    base, base_u = "skimage ssim (gaussian)", "skimage ssim (unmasked)"
+    rows = [
+        result(f"psnr_{size}", T / p["u"], "frames/s", "skimage psnr", T / p["sk"], f"OpenCV (cv2.norm); {load}"),
+        result(f"psnr_masked_{size}", T / p["m"], "frames/s", "skimage psnr (unmasked)", T / p["sk"],
+               f"OpenCV (cv2.norm with the mask); {load}"),
+        result(f"psnr_numpy_{size}", T / p["np"], "frames/s", "skimage psnr", T / p["sk"],
+               "backend='torch' on the CPU = numpy, exact integer sums"),
+        result(f"ssim_{size}", T / s["1"], "frames/s", base, T / s["sk"], f"OpenCV, 1 thread; {diff}; {load}"),
+        result(f"ssim_masked_{size}", T / s["1m"], "frames/s", base_u, T / s["sk"],
+               f"OpenCV, 1 thread, includes the 11x11 erosion of the valid mask; {load}"),
+        result(f"ssim_2threads_{size}", T / s["2"], "frames/s", base, T / s["sk"],
+               f"OpenCV, threads=2 (frames in parallel), scikit-image at 1 thread; {load}"),
+        result(f"ssim_masked_2threads_{size}", T / s["2m"], "frames/s", base_u, T / s["sk"],
+               f"OpenCV, threads=2; {load}"),
+    ]
+    if "torch" in s:
+        rows.append(result(f"ssim_torch_{size}", T / s["torch"], "frames/s", base, T / s["sk"],
+                           "backend='torch' (the CUDA code) on the CPU, 1 torch thread, strips of 32 rows"))
+    return rows
+
+
 def run(quick: bool = False) -> list[dict]:
     torch.set_num_threads(1)
-    from skimage.metrics import peak_signal_noise_ratio, structural_similarity
 
     H, W = (240, 416) if quick else (480, 832)
     T = 4 if quick else 8
     size = f"{W}x{H}"
     pred, gt, valid = _clips(T, H, W)
-    out = []
 
     def fps(seconds: float, frames: int = T) -> float:
         return frames / seconds
 
-    sk_psnr = best_time(lambda: [peak_signal_noise_ratio(gt[t], pred[t], data_range=255) for t in range(T)])
-    sk_ssim = best_time(lambda: [structural_similarity(gt[t], pred[t], channel_axis=-1, data_range=255,
-                                                       gaussian_weights=True, sigma=1.5, use_sample_covariance=False)
-                                 for t in range(T)], repeats=2)
+    out = _bench_pixel_metrics(pred, gt, valid, size, quick)
     t_psnr = best_time(lambda: psnr_frames(pred, gt))
-    t_psnr_m = best_time(lambda: psnr_frames(pred, gt, valid))
-    t_ssim = best_time(lambda: ssim_frames(pred, gt), repeats=2)
-    t_ssim_m = best_time(lambda: ssim_frames(pred, gt, valid), repeats=2)
-    out += [
-        result(f"psnr_{size}", fps(t_psnr), "frames/s", "skimage psnr", fps(sk_psnr)),
-        result(f"psnr_masked_{size}", fps(t_psnr_m), "frames/s", "skimage psnr (unmasked)", fps(sk_psnr)),
-        result(f"ssim_{size}", fps(t_ssim), "frames/s", "skimage ssim (gaussian)", fps(sk_ssim)),
-        result(f"ssim_masked_{size}", fps(t_ssim_m), "frames/s", "skimage ssim (unmasked)", fps(sk_ssim),
-               "includes the 11x11 erosion of the valid mask"),
-    ]
 
     for net_name in ["alex"] if quick else ["alex", "vgg"]:
         n = 2 if net_name == "alex" else 1

@@ -19,17 +19,21 @@ Definitions (per frame; a clip's value is the mean over its frames):
 The peak value R (``data_range``) is 255 for uint8 frames; any other dtype needs it explicitly
 (a float frame may be in [0, 1] or [0, 255], and guessing changes the score).
 
-SSIM runs in torch, float64, on the CPU or a CUDA device (``device=``); PSNR in torch on CUDA and in
-numpy on the CPU (same arithmetic; numpy makes fewer passes). Pixels outside the valid region never
-enter a sum (``where``, not a multiply), so NaN/inf there cannot poison the value; a non-finite
-value inside the valid region is an error naming the frame. SSIM is computed only where it is
-scored: an interior pixel's 11x11 window never needs padding, and on the CPU the
-separable filter runs over strips of rows that stay in cache.
+Backends (``backend=``): on the CPU, OpenCV when it is installed (``"opencv"``, the default there):
+SSIM filters four float64 maps with ``cv2.sepFilter2D`` and evaluates the formula over strips of
+rows that stay in cache, frames spread over ``threads`` Python threads (OpenCV releases the GIL);
+PSNR of uint8 frames sums exact integer squares with OpenCV (other dtypes: numpy float64). On CUDA,
+or on the CPU without OpenCV (``"torch"``), both run in torch, float64 (the CPU torch SSIM runs over
+strips of rows). Every backend equals scikit-image to round-off. Pixels outside the valid region
+never enter a sum (``where``/a mask, not a multiply), so NaN/inf there cannot poison the value; a
+non-finite value inside the valid region is an error naming the frame. SSIM is computed only where
+it is scored: an interior pixel's 11x11 window never needs padding.
 """
 
 from __future__ import annotations
 
 import math
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -41,8 +45,10 @@ from contactflow.core.errors import ValidationError
 from contactflow.core.validate import check_array, describe
 
 PSNR_CAP_DB = 100.0
-CPU_STRIP_ROWS = 32  # SSIM rows per strip on the CPU: 4 maps x 3 channels x 42 rows x W float64 fit in L2
+CPU_STRIP_ROWS = 32  # torch SSIM rows per strip on the CPU: 4 maps x 3 channels x 42 rows x W float64 fit in L2
+OPENCV_STRIP_ROWS = 16  # OpenCV SSIM formula rows per strip: 4 buffers x 16 x 3W float64 stay in L2
 CHUNK_FRAMES = {"cpu": 4, "cuda": 32}  # frames per torch batch (PSNR; SSIM on CUDA)
+BACKENDS = ("auto", "opencv", "torch")
 
 
 class EmptyValidRegionError(ValidationError):
@@ -144,6 +150,46 @@ def _device(device) -> torch.device:
     return torch.device(device if device is not None else "cpu")
 
 
+def _cv2():
+    """OpenCV (imported lazily), or None when it is not installed."""
+    try:
+        import cv2
+    except ImportError:
+        return None
+    return cv2
+
+
+def _backend(backend: str, dev: torch.device) -> str:
+    """``"opencv"`` or ``"torch"``: ``"auto"`` is OpenCV on the CPU when installed, torch otherwise."""
+    if backend not in BACKENDS:
+        raise ValidationError("backend", f"one of {BACKENDS}", repr(backend))
+    if backend == "torch" or (backend == "auto" and (dev.type != "cpu" or _cv2() is None)):
+        return "torch"
+    if dev.type != "cpu":
+        raise ValidationError("backend", "'torch' or 'auto' on a CUDA device (OpenCV runs on the CPU)",
+                              f"backend='opencv' with device {dev}")
+    if _cv2() is None:
+        raise ValidationError("backend", "OpenCV installed for backend='opencv' "
+                                         "(pip install opencv-python-headless, or contactflow[metrics])",
+                              "cv2 not importable")
+    return "opencv"
+
+
+def _threads(threads: int | None) -> int:
+    """CPU threads for the OpenCV backend: ``threads``, else torch's setting (``OMP_NUM_THREADS``)."""
+    n = torch.get_num_threads() if threads is None else threads
+    if not (isinstance(n, int) and n >= 1):
+        raise ValidationError("threads", "a positive integer or None", repr(threads))
+    return n
+
+
+def _split(n: int, parts: int) -> list[range]:
+    """``range(n)`` in at most ``parts`` contiguous, non-empty pieces."""
+    parts = max(1, min(parts, n))
+    bounds = [n * i // parts for i in range(parts + 1)]
+    return [range(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
+
+
 def _to_torch(frames: np.ndarray, device: torch.device) -> torch.Tensor:
     """(T, H, W, 3) numpy -> (T, 3, H, W) tensor on ``device`` (dtype kept; converted per use)."""
     return torch.from_numpy(np.ascontiguousarray(frames)).to(device).permute(0, 3, 1, 2)
@@ -166,7 +212,8 @@ def _raise_not_finite(values: np.ndarray, what: str, source) -> None:
 
 
 def psnr_frames(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray | None = None, data_range: float | None = None,
-                source: str | Path | None = None, device: str | torch.device | None = None) -> np.ndarray:
+                source: str | Path | None = None, device: str | torch.device | None = None,
+                backend: str = "auto") -> np.ndarray:
     """Per-frame masked PSNR (T,) float64 dB, capped at ``PSNR_CAP_DB``.
 
     Args:
@@ -176,13 +223,26 @@ def psnr_frames(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray | None = Non
         data_range: the peak value R (None: 255 for uint8; required otherwise).
         source: named in error messages.
         device: torch device (default CPU).
+        backend: ``"auto"`` (OpenCV on the CPU when installed, else numpy; torch on CUDA),
+            ``"opencv"`` or ``"torch"`` (on the CPU: numpy). All give the same values.
     """
     pred, gt, valid = _frames(pred, gt, valid, source)
     peak = resolve_data_range(data_range, pred, gt, source)
     dev = _device(device)
     exact = pred.dtype == np.uint8 and gt.dtype == np.uint8
     mse = np.empty(len(pred), dtype=np.float64)
-    if dev.type == "cpu":  # numpy is ~4x faster than torch here (fewer passes over the frame)
+    kind = _backend(backend, dev)
+    if kind == "opencv" and exact:
+        cv2 = _cv2()
+        for t in range(len(pred)):  # sum of squared differences, float64, within ~2 ulp of the exact integer sum
+            x, y = np.ascontiguousarray(pred[t]), np.ascontiguousarray(gt[t])
+            count = x.shape[0] * x.shape[1] if valid is None else np.count_nonzero(valid[t])
+            if count == x.shape[0] * x.shape[1]:  # an all-valid mask takes the unmasked path: same value
+                total = cv2.norm(x, y, cv2.NORM_L2SQR)
+            else:
+                total = cv2.norm(x, y, cv2.NORM_L2SQR, mask=np.ascontiguousarray(valid[t]).view(np.uint8))
+            mse[t] = total / (3 * count)
+    elif dev.type == "cpu":  # float frames, or torch asked for: numpy (~4x faster than torch on the CPU)
         for t in range(len(pred)):
             if exact:  # exact integer arithmetic: int16 differences, int32 squares, float64 sums
                 diff = np.subtract(pred[t], gt[t], dtype=np.int16)
@@ -277,6 +337,17 @@ def _constants(config: SSIMConfig, peak: float) -> tuple[list[float], float, flo
     return ([float(t) for t in gaussian_kernel(config)], (config.k1 * peak) ** 2, (config.k2 * peak) ** 2)
 
 
+def _raise_empty_region(counts: np.ndarray, valid: np.ndarray | None, config: SSIMConfig, source,
+                        offset: int = 0) -> None:
+    empty = np.flatnonzero(np.asarray(counts) == 0)
+    if len(empty):
+        t = offset + int(empty[0])
+        raise EmptyValidRegionError(
+            "mask", f"a valid region containing a full {config.win_size}x{config.win_size} SSIM window",
+            f"{int(valid[t].sum())} valid pixels, none {config.radius} px away from the agent and the border",
+            f"{source or 'clip'} frame {t}")
+
+
 def _eroded_region(valid: torch.Tensor | None, shape: tuple[int, int, int], radius: int,
                    device: torch.device) -> torch.Tensor:
     """(T, H - 2r, W - 2r) bool: interior pixels whose (2r+1)^2 window lies inside ``valid`` (T, H, W)."""
@@ -290,9 +361,117 @@ def _eroded_region(valid: torch.Tensor | None, shape: tuple[int, int, int], radi
     return grown[:, 0] == 0
 
 
+class _OpenCVSSIM:
+    """SSIM sums of (H, W, 3) frame pairs with OpenCV, float64; buffers reused across frames (one per thread).
+
+    Four maps are filtered (``cv2.sepFilter2D``, scipy's 'reflect' border = ``BORDER_REFLECT``):
+    x, y, (x - y)^2 and xy (uint8 frames: exact uint16 products), which give every term of the
+    formula: sigma_x^2 + sigma_y^2 = E[(x - y)^2] - (mu_x - mu_y)^2 + 2 sigma_xy, and
+    mu_x^2 + mu_y^2 = (mu_x - mu_y)^2 + 2 mu_x mu_y. The formula then runs over strips of
+    ``OPENCV_STRIP_ROWS`` rows in preallocated buffers (cache-resident, no temporaries).
+    """
+
+    def __init__(self, shape: tuple[int, int], taps: list[float], c1: float, c2: float, radius: int):
+        self.cv2 = _cv2()
+        H, W = shape
+        self.kernel = np.asarray(taps, dtype=np.float64)
+        self.c1, self.c2, self.r = c1, c2, radius
+        self.filtered = [np.empty((H, W, 3), dtype=np.float64) for _ in range(4)]
+        self.strip = [np.empty((OPENCV_STRIP_ROWS, 3 * W), dtype=np.float64) for _ in range(4)]
+        self.products = {}  # dtype -> the (d, dd, xy) buffers of the unfiltered maps
+
+    def maps(self, x: np.ndarray, y: np.ndarray) -> list[np.ndarray]:
+        """The four filtered maps (H, 3W) float64: mu_x, mu_y, E[(x - y)^2], E[xy] (full frame, reflected border)."""
+        cv2 = self.cv2
+        exact = x.dtype == np.uint8 and y.dtype == np.uint8
+        if not exact:
+            x, y = x.astype(np.float64), y.astype(np.float64)
+        if x.dtype not in self.products:
+            kinds = (np.uint8, np.uint16, np.uint16) if exact else (np.float64,) * 3
+            self.products[x.dtype] = [np.empty(x.shape, dtype=k) for k in kinds]
+        d, dd, xy = self.products[x.dtype]
+        if exact:  # |x - y| and uint16 products (<= 65025): exact
+            cv2.absdiff(x, y, dst=d)
+            cv2.multiply(d, d, dst=dd, dtype=cv2.CV_16U)
+            cv2.multiply(x, y, dst=xy, dtype=cv2.CV_16U)
+        else:
+            cv2.subtract(x, y, dst=d)
+            cv2.multiply(d, d, dst=dd)
+            cv2.multiply(x, y, dst=xy)
+        H, W = x.shape[:2]
+        for src, dst in zip((x, y, dd, xy), self.filtered):
+            cv2.sepFilter2D(src, cv2.CV_64F, self.kernel, self.kernel, dst=dst, borderType=cv2.BORDER_REFLECT)
+        return [f.reshape(H, 3 * W) for f in self.filtered]
+
+    def formula(self, ux, uy, dd, xy, out: list[np.ndarray]) -> np.ndarray:
+        """The SSIM map of one block of the four filtered maps, written into ``out[0]`` (4 buffers of their shape)."""
+        cv2, c1, c2 = self.cv2, self.c1, self.c2
+        a, b, c, e = out
+        cv2.multiply(ux, uy, dst=a, scale=2.0)      # 2 mu_x mu_y
+        cv2.addWeighted(xy, 2.0, a, -1.0, c2, dst=b)  # n2 = 2 sigma_xy + C2
+        cv2.add(a, c1, dst=a)                       # n1 = 2 mu_x mu_y + C1
+        cv2.subtract(ux, uy, dst=c)
+        cv2.multiply(c, c, dst=c)                   # (mu_x - mu_y)^2
+        cv2.subtract(dd, c, dst=e)                  # var(x - y)
+        cv2.add(e, b, dst=e)                        # d2 = sigma_x^2 + sigma_y^2 + C2
+        cv2.add(c, a, dst=c)                        # d1 = mu_x^2 + mu_y^2 + C1
+        cv2.multiply(a, b, dst=a)
+        cv2.multiply(c, e, dst=c)
+        return cv2.divide(a, c, dst=a)
+
+    def total(self, x: np.ndarray, y: np.ndarray, region: np.ndarray | None) -> float:
+        """Sum of the SSIM map over the interior (H - 2r, W - 2r) pixels and 3 channels where ``region`` (uint8)."""
+        cv2, r = self.cv2, self.r
+        H, W = x.shape[:2]
+        cols = slice(3 * r, 3 * (W - r))
+        maps = [m[r:H - r, cols] for m in self.maps(x, y)]
+        total = 0.0
+        for i0 in range(0, H - 2 * r, OPENCV_STRIP_ROWS):
+            i1 = min(i0 + OPENCV_STRIP_ROWS, H - 2 * r)
+            n = i1 - i0
+            q = self.formula(*(m[i0:i1] for m in maps), [buf[:n, :cols.stop - cols.start] for buf in self.strip])
+            m = None if region is None else region[i0:i1]
+            count = n * (W - 2 * r) if m is None else cv2.countNonZero(m)
+            if count == n * (W - 2 * r):  # every pixel of the strip is scored
+                total += cv2.sumElems(q)[0]
+            elif count:  # mean over the masked pixels (NaN outside is never read), times their count
+                total += sum(cv2.mean(q.reshape(n, W - 2 * r, 3), mask=m)[:3]) * count
+        return total
+
+
+def _ssim_opencv(pred, gt, region: np.ndarray | None, taps, c1, c2, r, threads: int) -> np.ndarray:
+    """(T,) sums of the SSIM map over ``region`` ((T, H - 2r, W - 2r) uint8, None = all), OpenCV."""
+    H, W = pred.shape[1:3]
+    totals = np.empty(len(pred), dtype=np.float64)
+
+    def run(frames: range):
+        worker = _OpenCVSSIM((H, W), taps, c1, c2, r)
+        for t in frames:
+            totals[t] = worker.total(np.ascontiguousarray(pred[t]), np.ascontiguousarray(gt[t]),
+                                     None if region is None else region[t])
+
+    pieces = _split(len(pred), threads)
+    if len(pieces) == 1:
+        run(pieces[0])
+    else:  # OpenCV releases the GIL: the frames run in parallel
+        with ThreadPoolExecutor(len(pieces)) as pool:
+            list(pool.map(run, pieces))
+    return totals
+
+
+def _eroded_region_opencv(valid: np.ndarray, radius: int) -> np.ndarray:
+    """(T, H - 2r, W - 2r) uint8 (1 = scored): like :func:`_eroded_region`, with ``cv2.erode``."""
+    cv2 = _cv2()
+    k = np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)
+    H, W = valid.shape[1:]
+    return np.stack([cv2.erode(np.ascontiguousarray(v).view(np.uint8), k, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+                     [radius:H - radius, radius:W - radius] for v in valid])
+
+
 def ssim_frames(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray | None = None,
                 config: SSIMConfig = SSIMConfig(), source: str | Path | None = None,
-                device: str | torch.device | None = None) -> np.ndarray:
+                device: str | torch.device | None = None, backend: str = "auto",
+                threads: int | None = None) -> np.ndarray:
     """Per-frame masked SSIM (T,) float64: the SSIM map averaged over the valid region eroded by the radius.
 
     Args:
@@ -303,6 +482,9 @@ def ssim_frames(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray | None = Non
         config: window and constants.
         source: named in error messages.
         device: torch device (default CPU).
+        backend: ``"auto"`` (OpenCV on the CPU when installed, torch otherwise), ``"opencv"``
+            (CPU only) or ``"torch"``. All give the same values (to ~1e-15).
+        threads: CPU threads of the OpenCV backend (frames in parallel); None: ``torch.get_num_threads()``.
 
     Raises:
         EmptyValidRegionError: nothing valid in a frame, or nothing left after the erosion.
@@ -316,6 +498,17 @@ def ssim_frames(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray | None = Non
                               source)
     dev = _device(device)
     taps, c1, c2 = _constants(config, peak)
+    if _backend(backend, dev) == "opencv":
+        n_threads = _threads(threads)
+        region = None if valid is None else _eroded_region_opencv(valid, r)
+        if region is None:
+            counts = np.full(T, 3 * (H - 2 * r) * (W - 2 * r), dtype=np.float64)
+        else:
+            counts = 3.0 * np.count_nonzero(region.reshape(T, -1), axis=1)
+            _raise_empty_region(counts, valid, config, source)
+        values = _ssim_opencv(pred, gt, region, taps, c1, c2, r, n_threads) / counts
+        _raise_not_finite(values, "SSIM", source)
+        return values
     values = np.empty(T, dtype=np.float64)
     strip = CPU_STRIP_ROWS if dev.type == "cpu" else H
     with torch.no_grad():
@@ -323,13 +516,7 @@ def ssim_frames(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray | None = Non
             v = None if valid is None else torch.from_numpy(np.ascontiguousarray(valid[sl])).to(dev)
             region = _eroded_region(v, (sl.stop - sl.start, H, W), r, dev)
             counts = region.sum(dim=(1, 2))
-            empty = torch.nonzero(counts == 0).flatten()
-            if len(empty):
-                t = sl.start + int(empty[0])
-                raise EmptyValidRegionError(
-                    "mask", f"a valid region containing a full {config.win_size}x{config.win_size} SSIM window",
-                    f"{int(valid[t].sum())} valid pixels, none {r} px away from the agent and the border",
-                    f"{source or 'clip'} frame {t}")
+            _raise_empty_region(counts.cpu().numpy(), valid, config, source, sl.start)
             p, g = _to_torch(pred[sl], dev), _to_torch(gt[sl], dev)
             total = torch.zeros(len(region), dtype=torch.float64, device=dev)
             zero = torch.zeros((), dtype=torch.float64, device=dev)
@@ -364,17 +551,22 @@ def ssim(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray | None = None, conf
     return float(ssim_frames(pred[None], gt[None], valid, config, source)[0])
 
 
-def ssim_map(pred: np.ndarray, gt: np.ndarray, config: SSIMConfig = SSIMConfig()) -> np.ndarray:
+def ssim_map(pred: np.ndarray, gt: np.ndarray, config: SSIMConfig = SSIMConfig(), backend: str = "auto"
+             ) -> np.ndarray:
     """The per-pixel SSIM map (H, W, 3) float64 of two (H, W, 3) frames (no averaging, no mask).
 
     Border pixels (within r of the edge) use scipy's 'reflect' extension, as scikit-image does; the
-    scored values never depend on it.
+    scored values never depend on it. ``backend``: as in :func:`ssim_frames` (CPU).
     """
     pred, gt = _check_pair(pred, gt)
     peak = resolve_data_range(config.data_range, pred, gt)
     taps, c1, c2 = _constants(config, peak)
     r = config.radius
     H, W = pred.shape[:2]
+    if _backend(backend, torch.device("cpu")) == "opencv":
+        worker = _OpenCVSSIM((H, W), taps, c1, c2, r)
+        maps = worker.maps(np.ascontiguousarray(pred), np.ascontiguousarray(gt))
+        return worker.formula(*maps, [np.empty_like(maps[0]) for _ in range(4)]).reshape(H, W, 3)
 
     def reflect(n):  # scipy 'reflect' = half-sample symmetric (d c b a | a b c d | d c b a)
         i = np.arange(-r, n + r) % (2 * n)
