@@ -70,7 +70,8 @@ def _bench_lpips(net_name: str, pred, gt, valid, size: str) -> dict:
 
 
 def _load() -> str:
-    return "load average %.1f/%.1f/%.1f on %d cores" % (*os.getloadavg(), os.cpu_count())
+    one, five, fifteen = os.getloadavg()
+    return f"load average {one:.1f}/{five:.1f}/{fifteen:.1f} on {os.cpu_count()} cores"
 
 
 def _bench_pixel_metrics(pred, gt, valid, size: str, quick: bool) -> list[dict]:

@@ -12,6 +12,7 @@ from contactflow.metrics.masked import (
     psnr_frames,
     ssim,
     ssim_frames,
+    ssim_map,
     valid_from_agent,
 )
 
@@ -174,3 +175,92 @@ def test_cuda_values_equal_the_cpu_values():
     valid[:, 10:30, 20:50] = False
     np.testing.assert_allclose(ssim_frames(pred, gt, valid, device="cuda"), ssim_frames(pred, gt, valid), atol=1e-12)
     np.testing.assert_allclose(psnr_frames(pred, gt, valid, device="cuda"), psnr_frames(pred, gt, valid), atol=1e-12)
+
+
+# --- backends: OpenCV (the CPU default) and torch (CUDA's code) against scikit-image ---------------
+
+BACKENDS = ["opencv", "torch"]
+
+
+def _blob_mask(shape, seed):
+    """An irregular (H, W) valid mask: a few random discs of agent removed, plus a ragged edge."""
+    rng = np.random.default_rng(seed)
+    H, W = shape
+    yy, xx = np.mgrid[:H, :W]
+    agent = np.zeros(shape, bool)
+    for _ in range(3):
+        cy, cx, rad = rng.integers(0, H), rng.integers(0, W), rng.integers(3, max(4, min(H, W) // 3))
+        agent |= (yy - cy) ** 2 + (xx - cx) ** 2 <= rad**2
+    agent[:, : rng.integers(0, 4)] = True
+    return ~agent
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("shape,smooth,seed", [((33, 47, 3), True, 20), ((11, 12, 3), False, 21),
+                                               ((61, 35, 3), False, 22), ((12, 11, 3), True, 23)])
+def test_each_backend_equals_scikit_image_on_odd_sizes(backend, shape, smooth, seed):
+    pred, gt = _pair(shape, smooth=smooth, seed=seed)
+    assert ssim_frames(pred[None], gt[None], backend=backend)[0] == pytest.approx(_skimage_ssim(pred, gt), abs=1e-12)
+    assert psnr_frames(pred[None], gt[None], backend=backend)[0] == pytest.approx(
+        peak_signal_noise_ratio(gt, pred, data_range=255), abs=1e-12)
+    _, full = structural_similarity(gt, pred, channel_axis=-1, data_range=255, gaussian_weights=True, sigma=1.5,
+                                    use_sample_covariance=False, full=True)
+    np.testing.assert_allclose(ssim_map(pred, gt, backend=backend), full, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("shape,seed", [((41, 57, 3), 30), ((29, 64, 3), 31), ((50, 33, 3), 32)])
+def test_masked_ssim_of_each_backend_is_scikit_images_map_over_the_eroded_mask(backend, shape, seed):
+    # independent reference: scikit-image's full map, averaged over scipy's erosion of the mask
+    pred, gt = _pair(shape, seed=seed, smooth=seed % 2 == 0)
+    valid = _blob_mask(shape[:2], seed)
+    region = eroded_valid(valid, 5)
+    assert region.any() and not region.all()
+    _, full = structural_similarity(gt, pred, channel_axis=-1, data_range=255, gaussian_weights=True, sigma=1.5,
+                                    use_sample_covariance=False, full=True)
+    got = ssim_frames(pred[None], gt[None], valid[None], backend=backend)[0]
+    assert got == pytest.approx(full[region].mean(), abs=1e-12)
+    mse = np.mean((pred[valid].astype(float) - gt[valid].astype(float)) ** 2)
+    assert psnr_frames(pred[None], gt[None], valid[None], backend=backend)[0] == pytest.approx(
+        10 * np.log10(255.0**2 / mse), abs=1e-12)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_nan_under_the_agent_never_reaches_either_backend(backend):
+    pred, gt = _pair((37, 45, 3), seed=33, smooth=True)
+    valid = _blob_mask(pred.shape[:2], 33)
+    poisoned = pred.astype(np.float64)
+    poisoned[~valid] = np.nan
+    poisoned_gt = gt.astype(np.float64)
+    poisoned_gt[~valid] = np.inf
+    cfg = SSIMConfig(data_range=255.0)
+    clean = ssim_frames(pred[None], gt[None], valid[None], backend=backend)[0]
+    assert ssim_frames(poisoned[None], poisoned_gt[None], valid[None], cfg, backend=backend)[0] == pytest.approx(
+        clean, abs=1e-12)
+    assert psnr_frames(poisoned[None], gt[None].astype(float), valid[None], 255.0, backend=backend)[0] == (
+        pytest.approx(psnr_frames(pred[None], gt[None], valid[None], backend=backend)[0], abs=1e-9))
+
+
+def test_backends_and_threads_agree_on_a_clip():
+    rng = np.random.default_rng(34)
+    gt = rng.integers(0, 256, (5, 40, 52, 3), dtype=np.uint8)
+    pred = np.clip(gt.astype(int) + rng.integers(-30, 31, gt.shape), 0, 255).astype(np.uint8)
+    valid = np.stack([_blob_mask(gt.shape[1:3], s) for s in range(5)])
+    one = ssim_frames(pred, gt, valid, backend="opencv", threads=1)
+    np.testing.assert_array_equal(ssim_frames(pred, gt, valid, backend="opencv", threads=3), one)  # same per-frame code
+    np.testing.assert_allclose(ssim_frames(pred, gt, valid, backend="torch"), one, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(psnr_frames(pred, gt, valid, backend="torch"), psnr_frames(pred, gt, valid),
+                               rtol=0, atol=1e-12)
+    # a non-contiguous view (channels reversed) is scored like its copy
+    flipped = ssim_frames(pred[..., ::-1], gt[..., ::-1], valid, backend="opencv")
+    np.testing.assert_array_equal(flipped, ssim_frames(pred[..., ::-1].copy(), gt[..., ::-1].copy(), valid))
+
+
+def test_backend_and_threads_are_checked():
+    pred, gt = _pair()
+    with pytest.raises(ContactFlowError, match="backend"):
+        ssim_frames(pred[None], gt[None], backend="scipy")
+    with pytest.raises(ContactFlowError, match="backend"):
+        psnr_frames(pred[None], gt[None], backend="numba")
+    with pytest.raises(ContactFlowError, match="threads"):
+        ssim_frames(pred[None], gt[None], threads=0)
