@@ -264,3 +264,11 @@ def test_backend_and_threads_are_checked():
         psnr_frames(pred[None], gt[None], backend="numba")
     with pytest.raises(ContactFlowError, match="threads"):
         ssim_frames(pred[None], gt[None], threads=0)
+
+
+@pytest.mark.parametrize("shape", [(4, 6, 3), (1, 9, 3), (2, 2, 3), (13, 3, 3)])
+def test_ssim_maps_of_frames_smaller_than_the_window_agree_between_backends(shape):
+    # the reflected border repeats its reflection when the frame is smaller than the window
+    pred, gt = _pair(shape, seed=35)
+    np.testing.assert_allclose(ssim_map(pred, gt, backend="opencv"), ssim_map(pred, gt, backend="torch"),
+                               rtol=0, atol=1e-12)
