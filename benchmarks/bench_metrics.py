@@ -6,9 +6,9 @@ Baselines measured in the same run:
   settings (Gaussian window, sigma 1.5, population covariance) on the same frames, timed
   interleaved with ours (round-robin, best of N) so that both see the same load; the masked
   variants are compared with scikit-image's unmasked call (which cannot mask). Ours: the default
-  CPU backend (OpenCV) at 1 thread, the same at 2 threads (frames in parallel; scikit-image stays at
-  1), and the torch backend (CUDA's code, on the CPU) for reference. Each note gives the load
-  average of the (shared) machine.
+  CPU backend (numba when installed, else OpenCV) at 1 thread, the same at 2 threads (frames in
+  parallel; scikit-image stays at 1), the OpenCV backend at 1 thread, and the torch backend (CUDA's
+  code, on the CPU) for reference. Each note gives the load average of the (shared) machine.
 - LPIPS: the full-size AlexNet (and, without --quick, VGG16) with *random* weights (the real
   weights are not on this machine; the cost is the same), against the bare trunk forward on both
   images, i.e. the floor that the LPIPS heads, normalization and upsampling add to.
@@ -35,7 +35,7 @@ from contactflow.metrics.fid import fid
 from contactflow.metrics.frechet import frechet_distance, gaussian_stats
 from contactflow.metrics.fvd import fvd
 from contactflow.metrics.lpips import LPIPS, _to_unit, lpips_frames
-from contactflow.metrics.masked import psnr_frames, ssim_frames
+from contactflow.metrics.masked import _backend, psnr_frames, ssim_frames
 
 
 def _clips(T: int, H: int, W: int, seed: int = 0):
@@ -87,15 +87,21 @@ def _bench_pixel_metrics(pred, gt, valid, size: str, quick: bool) -> list[dict]:
                                       sigma=1.5, use_sample_covariance=False) for t in range(T)]
 
     ref = np.array(sk_ssim())
-    ours = ssim_frames(pred, gt, threads=1)
-    if np.max(np.abs(ours - ref)) > 1e-6:
-        raise AssertionError(f"SSIM differs from scikit-image by {np.max(np.abs(ours - ref)):.2e}")
-    diff = f"max |ours - skimage| {np.max(np.abs(ours - ref)):.1e}"
+    default = _backend("auto", torch.device("cpu"))
+    diffs = {}
+    for backend in dict.fromkeys([default, "opencv"]):  # also compiles numba's kernel before the timing
+        ours = ssim_frames(pred, gt, threads=1, backend=backend)
+        diffs[backend] = float(np.max(np.abs(ours - ref)))
+        if diffs[backend] > 1e-6:
+            raise AssertionError(f"SSIM ({backend}) differs from scikit-image by {diffs[backend]:.2e}")
+    diff = f"max |ours - skimage| {diffs[default]:.1e}"
     ssim_fns = {"sk": sk_ssim,
                 "1": lambda: ssim_frames(pred, gt, threads=1),
                 "1m": lambda: ssim_frames(pred, gt, valid, threads=1),
                 "2": lambda: ssim_frames(pred, gt, threads=2),
                 "2m": lambda: ssim_frames(pred, gt, valid, threads=2),
+                "cv": lambda: ssim_frames(pred, gt, threads=1, backend="opencv"),
+                "cvm": lambda: ssim_frames(pred, gt, valid, threads=1, backend="opencv"),
                 "torch": lambda: ssim_frames(pred, gt, backend="torch")}
     if quick:
         del ssim_fns["torch"]
@@ -111,13 +117,17 @@ def _bench_pixel_metrics(pred, gt, valid, size: str, quick: bool) -> list[dict]:
                f"OpenCV (cv2.norm with the mask); {load}"),
         result(f"psnr_numpy_{size}", T / p["np"], "frames/s", "skimage psnr", T / p["sk"],
                "backend='torch' on the CPU = numpy, exact integer sums"),
-        result(f"ssim_{size}", T / s["1"], "frames/s", base, T / s["sk"], f"OpenCV, 1 thread; {diff}; {load}"),
+        result(f"ssim_{size}", T / s["1"], "frames/s", base, T / s["sk"], f"{default}, 1 thread; {diff}; {load}"),
         result(f"ssim_masked_{size}", T / s["1m"], "frames/s", base_u, T / s["sk"],
-               f"OpenCV, 1 thread, includes the 11x11 erosion of the valid mask; {load}"),
+               f"{default}, 1 thread, includes the 11x11 erosion of the valid mask; {load}"),
         result(f"ssim_2threads_{size}", T / s["2"], "frames/s", base, T / s["sk"],
-               f"OpenCV, threads=2 (frames in parallel), scikit-image at 1 thread; {load}"),
+               f"{default}, threads=2 (frames in parallel), scikit-image at 1 thread; {load}"),
         result(f"ssim_masked_2threads_{size}", T / s["2m"], "frames/s", base_u, T / s["sk"],
-               f"OpenCV, threads=2; {load}"),
+               f"{default}, threads=2; {load}"),
+        result(f"ssim_opencv_{size}", T / s["cv"], "frames/s", base, T / s["sk"],
+               f"backend='opencv', 1 thread; max |ours - skimage| {diffs['opencv']:.1e}"),
+        result(f"ssim_opencv_masked_{size}", T / s["cvm"], "frames/s", base_u, T / s["sk"],
+               "backend='opencv', 1 thread"),
     ]
     if "torch" in s:
         rows.append(result(f"ssim_torch_{size}", T / s["torch"], "frames/s", base, T / s["sk"],

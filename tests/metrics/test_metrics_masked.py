@@ -179,7 +179,8 @@ def test_cuda_values_equal_the_cpu_values():
 
 # --- backends: OpenCV (the CPU default) and torch (CUDA's code) against scikit-image ---------------
 
-BACKENDS = ["opencv", "torch"]
+BACKENDS = ["opencv", "torch", pytest.param("numba", marks=pytest.mark.skipif(
+    __import__("importlib").util.find_spec("numba") is None, reason="numba not installed"))]
 
 
 def _blob_mask(shape, seed):
@@ -249,11 +250,17 @@ def test_backends_and_threads_agree_on_a_clip():
     one = ssim_frames(pred, gt, valid, backend="opencv", threads=1)
     np.testing.assert_array_equal(ssim_frames(pred, gt, valid, backend="opencv", threads=3), one)  # same per-frame code
     np.testing.assert_allclose(ssim_frames(pred, gt, valid, backend="torch"), one, rtol=0, atol=1e-13)
+    if __import__("importlib").util.find_spec("numba") is not None:
+        fused = ssim_frames(pred, gt, valid, backend="numba", threads=1)
+        np.testing.assert_allclose(fused, one, rtol=0, atol=1e-13)
+        np.testing.assert_array_equal(ssim_frames(pred, gt, valid, backend="numba", threads=2), fused)
     np.testing.assert_allclose(psnr_frames(pred, gt, valid, backend="torch"), psnr_frames(pred, gt, valid),
                                rtol=0, atol=1e-12)
     # a non-contiguous view (channels reversed) is scored like its copy
-    flipped = ssim_frames(pred[..., ::-1], gt[..., ::-1], valid, backend="opencv")
-    np.testing.assert_array_equal(flipped, ssim_frames(pred[..., ::-1].copy(), gt[..., ::-1].copy(), valid))
+    for backend in ["opencv"] + (["numba"] if __import__("importlib").util.find_spec("numba") else []):
+        flipped = ssim_frames(pred[..., ::-1], gt[..., ::-1], valid, backend=backend)
+        np.testing.assert_array_equal(flipped, ssim_frames(pred[..., ::-1].copy(), gt[..., ::-1].copy(), valid,
+                                                           backend=backend))
 
 
 def test_backend_and_threads_are_checked():
@@ -261,7 +268,7 @@ def test_backend_and_threads_are_checked():
     with pytest.raises(ContactFlowError, match="backend"):
         ssim_frames(pred[None], gt[None], backend="scipy")
     with pytest.raises(ContactFlowError, match="backend"):
-        psnr_frames(pred[None], gt[None], backend="numba")
+        psnr_frames(pred[None], gt[None], backend="cuda")
     with pytest.raises(ContactFlowError, match="threads"):
         ssim_frames(pred[None], gt[None], threads=0)
 

@@ -48,7 +48,7 @@ PSNR_CAP_DB = 100.0
 CPU_STRIP_ROWS = 32  # torch SSIM rows per strip on the CPU: 4 maps x 3 channels x 42 rows x W float64 fit in L2
 OPENCV_STRIP_ROWS = 16  # OpenCV SSIM formula rows per strip: 4 buffers x 16 x 3W float64 stay in L2
 CHUNK_FRAMES = {"cpu": 4, "cuda": 32}  # frames per torch batch (PSNR; SSIM on CUDA)
-BACKENDS = ("auto", "opencv", "torch")
+BACKENDS = ("auto", "numba", "opencv", "torch")
 
 
 class EmptyValidRegionError(ValidationError):
@@ -159,20 +159,42 @@ def _cv2():
     return cv2
 
 
-def _backend(backend: str, dev: torch.device) -> str:
-    """``"opencv"`` or ``"torch"``: ``"auto"`` is OpenCV on the CPU when installed, torch otherwise."""
+def _numba():
+    """numba (imported lazily), or None when it is not installed."""
+    try:
+        import numba
+    except ImportError:
+        return None
+    return numba
+
+
+_INSTALL = {"numba": "pip install numba, or contactflow[fast]",
+            "opencv": "pip install opencv-python-headless, or contactflow[metrics]"}
+
+
+def _backend(backend: str, dev: torch.device, ssim: bool = True) -> str:
+    """``"numba"``, ``"opencv"`` or ``"torch"``.
+
+    ``"auto"``: on the CPU numba when installed (SSIM only; ``ssim=False`` skips it), else OpenCV
+    when installed, else torch; on CUDA torch.
+    """
     if backend not in BACKENDS:
         raise ValidationError("backend", f"one of {BACKENDS}", repr(backend))
-    if backend == "torch" or (backend == "auto" and (dev.type != "cpu" or _cv2() is None)):
+    if backend == "auto":
+        if dev.type != "cpu":
+            return "torch"
+        if ssim and _numba() is not None:
+            return "numba"
+        return "opencv" if _cv2() is not None else "torch"
+    if backend == "torch":
         return "torch"
     if dev.type != "cpu":
-        raise ValidationError("backend", "'torch' or 'auto' on a CUDA device (OpenCV runs on the CPU)",
-                              f"backend='opencv' with device {dev}")
-    if _cv2() is None:
-        raise ValidationError("backend", "OpenCV installed for backend='opencv' "
-                                         "(pip install opencv-python-headless, or contactflow[metrics])",
-                              "cv2 not importable")
-    return "opencv"
+        raise ValidationError("backend", f"'torch' or 'auto' on a CUDA device ({backend} runs on the CPU)",
+                              f"backend={backend!r} with device {dev}")
+    if (_numba() if backend == "numba" else _cv2()) is None:
+        raise ValidationError("backend", f"{backend} installed for backend={backend!r} ({_INSTALL[backend]})",
+                              f"{backend} not importable")
+    return backend
 
 
 def _threads(threads: int | None) -> int:
@@ -224,14 +246,17 @@ def psnr_frames(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray | None = Non
         source: named in error messages.
         device: torch device (default CPU).
         backend: ``"auto"`` (OpenCV on the CPU when installed, else numpy; torch on CUDA),
-            ``"opencv"`` or ``"torch"`` (on the CPU: numpy). All give the same values.
+            ``"opencv"`` or ``"torch"`` (on the CPU: numpy); ``"numba"`` is accepted and uses
+            OpenCV. All give the same values.
     """
     pred, gt, valid = _frames(pred, gt, valid, source)
     peak = resolve_data_range(data_range, pred, gt, source)
     dev = _device(device)
     exact = pred.dtype == np.uint8 and gt.dtype == np.uint8
     mse = np.empty(len(pred), dtype=np.float64)
-    kind = _backend(backend, dev)
+    kind = _backend(backend, dev, ssim=False)
+    if kind == "numba":  # PSNR has no numba code: OpenCV (else numpy) does it in well under a millisecond
+        kind = "opencv" if _cv2() is not None else "torch"
     if kind == "opencv" and exact:
         cv2 = _cv2()
         for t in range(len(pred)):  # sum of squared differences, float64, within ~2 ulp of the exact integer sum
@@ -450,12 +475,7 @@ def _ssim_opencv(pred, gt, region: np.ndarray | None, taps, c1, c2, r, threads: 
             totals[t] = worker.total(np.ascontiguousarray(pred[t]), np.ascontiguousarray(gt[t]),
                                      None if region is None else region[t])
 
-    pieces = _split(len(pred), threads)
-    if len(pieces) == 1:
-        run(pieces[0])
-    else:  # OpenCV releases the GIL: the frames run in parallel
-        with ThreadPoolExecutor(len(pieces)) as pool:
-            list(pool.map(run, pieces))
+    _parallel_frames(len(pred), threads, run)  # OpenCV releases the GIL: the frames run in parallel
     return totals
 
 
@@ -466,6 +486,127 @@ def _eroded_region_opencv(valid: np.ndarray, radius: int) -> np.ndarray:
     H, W = valid.shape[1:]
     return np.stack([cv2.erode(np.ascontiguousarray(v).view(np.uint8), k, borderType=cv2.BORDER_CONSTANT, borderValue=0)
                      [radius:H - radius, radius:W - radius] for v in valid])
+
+
+def _ssim_rows(x, y, region, use_region, k, c1, c2, r):  # pragma: no cover - compiled by numba
+    """Sum of the SSIM map of (H, 3W) frames x, y over the interior, where ``region`` ((H - 2r, W - 2r)).
+
+    Fused: each input row is expanded to x, y, (x - y)^2, xy and filtered along the row into a ring
+    of 2r + 1 rows; each interior output row filters the ring down the columns, evaluates the
+    formula (the same algebra as :class:`_OpenCVSSIM`) and adds the scored pixels (a branch, not a
+    multiply: NaN outside ``region`` is never added). Written for numba (see :func:`_numba_kernel`).
+    """
+    H, WC = x.shape
+    WCo = WC - 6 * r
+    ks = 2 * r + 1
+    ring = np.zeros((ks, 4, WCo))
+    acc = np.empty((4, WCo))
+    src = np.empty((4, WC))
+    total = 0.0
+    for i in range(H):
+        for c in range(WC):
+            a = np.float64(x[i, c])
+            b = np.float64(y[i, c])
+            src[0, c] = a
+            src[1, c] = b
+            src[2, c] = (a - b) * (a - b)
+            src[3, c] = a * b
+        row = ring[i % ks]
+        for m in range(4):
+            out = row[m]
+            sm = src[m]
+            k0 = k[0]
+            for c in range(WCo):
+                out[c] = k0 * sm[c]
+            for j in range(1, ks):
+                kj = k[j]
+                o = 3 * j
+                for c in range(WCo):
+                    out[c] += kj * sm[c + o]
+        if i >= 2 * r:
+            io = i - 2 * r
+            for m in range(4):
+                am = acc[m]
+                first = ring[io % ks, m]
+                k0 = k[0]
+                for c in range(WCo):
+                    am[c] = k0 * first[c]
+                for j in range(1, ks):
+                    kj = k[j]
+                    sj = ring[(io + j) % ks, m]
+                    for c in range(WCo):
+                        am[c] += kj * sj[c]
+            ux = acc[0]
+            uy = acc[1]
+            vd = acc[2]
+            pxy = acc[3]
+            s = 0.0
+            for c in range(WCo):
+                if use_region and region[io, c // 3] == 0:
+                    continue
+                a2 = 2.0 * ux[c] * uy[c]
+                n2 = 2.0 * pxy[c] - a2 + c2
+                mm = (ux[c] - uy[c]) * (ux[c] - uy[c])
+                n1 = a2 + c1
+                s += (n1 * n2) / ((mm + n1) * (vd[c] - mm + n2))
+            total += s
+    return total
+
+
+_NUMBA_KERNEL = None
+
+
+def _numba_kernel():
+    """:func:`_ssim_rows` compiled with numba on first use (cached on disk next to this file when writable).
+
+    fastmath allows contraction into FMAs and reassociation (vectorized sums), never 'no NaN/inf'.
+    """
+    global _NUMBA_KERNEL
+    if _NUMBA_KERNEL is None:
+        _NUMBA_KERNEL = _numba().njit(fastmath={"contract", "reassoc", "nsz", "arcp"}, nogil=True, cache=True,
+                                      boundscheck=False, error_model="numpy")(_ssim_rows)
+    return _NUMBA_KERNEL
+
+
+def _parallel_frames(n: int, threads: int, run) -> None:
+    """``run(range)`` over ``range(n)`` split into ``threads`` pieces, in parallel (the kernels release the GIL)."""
+    pieces = _split(n, threads)
+    if len(pieces) == 1:
+        run(pieces[0])
+    else:
+        with ThreadPoolExecutor(len(pieces)) as pool:
+            list(pool.map(run, pieces))
+
+
+def _ssim_numba(pred, gt, region: np.ndarray | None, taps, c1, c2, r, threads: int) -> np.ndarray:
+    """(T,) sums of the SSIM map over ``region`` ((T, H - 2r, W - 2r) uint8, None = all), numba."""
+    kernel = _numba_kernel()
+    T, H, W = pred.shape[:3]
+    k = np.asarray(taps, dtype=np.float64)
+    no_region = np.zeros((1, 1), np.uint8)
+    totals = np.empty(T, dtype=np.float64)
+
+    def frame(a):
+        a = np.ascontiguousarray(a)
+        return (a if a.dtype == np.uint8 else a.astype(np.float64)).reshape(H, 3 * W)
+
+    def run(frames: range):
+        for t in frames:
+            x, y = frame(pred[t]), frame(gt[t])
+            if x.dtype != y.dtype:
+                x, y = x.astype(np.float64), y.astype(np.float64)
+            totals[t] = kernel(x, y, no_region if region is None else region[t], region is not None, k, c1, c2, r)
+
+    _parallel_frames(T, threads, run)
+    return totals
+
+
+def _eroded_region_uint8(valid: np.ndarray, radius: int) -> np.ndarray:
+    """(T, H - 2r, W - 2r) uint8 interior of the eroded valid mask (OpenCV when installed, else scipy)."""
+    if _cv2() is not None:
+        return _eroded_region_opencv(valid, radius)
+    H, W = valid.shape[1:]
+    return np.stack([eroded_valid(v, radius)[radius:H - radius, radius:W - radius] for v in valid]).astype(np.uint8)
 
 
 def ssim_frames(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray | None = None,
@@ -482,9 +623,11 @@ def ssim_frames(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray | None = Non
         config: window and constants.
         source: named in error messages.
         device: torch device (default CPU).
-        backend: ``"auto"`` (OpenCV on the CPU when installed, torch otherwise), ``"opencv"``
-            (CPU only) or ``"torch"``. All give the same values (to ~1e-15).
-        threads: CPU threads of the OpenCV backend (frames in parallel); None: ``torch.get_num_threads()``.
+        backend: ``"auto"`` (on the CPU numba when installed, else OpenCV when installed, else
+            torch; torch on CUDA), ``"numba"`` or ``"opencv"`` (CPU only) or ``"torch"``. All give
+            the same values (to ~1e-14).
+        threads: CPU threads of the numba/OpenCV backends (frames in parallel); None:
+            ``torch.get_num_threads()``.
 
     Raises:
         EmptyValidRegionError: nothing valid in a frame, or nothing left after the erosion.
@@ -498,15 +641,17 @@ def ssim_frames(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray | None = Non
                               source)
     dev = _device(device)
     taps, c1, c2 = _constants(config, peak)
-    if _backend(backend, dev) == "opencv":
+    kind = _backend(backend, dev)
+    if kind in ("numba", "opencv"):
         n_threads = _threads(threads)
-        region = None if valid is None else _eroded_region_opencv(valid, r)
+        region = None if valid is None else _eroded_region_uint8(valid, r)
         if region is None:
             counts = np.full(T, 3 * (H - 2 * r) * (W - 2 * r), dtype=np.float64)
         else:
             counts = 3.0 * np.count_nonzero(region.reshape(T, -1), axis=1)
             _raise_empty_region(counts, valid, config, source)
-        values = _ssim_opencv(pred, gt, region, taps, c1, c2, r, n_threads) / counts
+        sums = _ssim_numba if kind == "numba" else _ssim_opencv
+        values = sums(pred, gt, region, taps, c1, c2, r, n_threads) / counts
         _raise_not_finite(values, "SSIM", source)
         return values
     values = np.empty(T, dtype=np.float64)
@@ -563,7 +708,10 @@ def ssim_map(pred: np.ndarray, gt: np.ndarray, config: SSIMConfig = SSIMConfig()
     taps, c1, c2 = _constants(config, peak)
     r = config.radius
     H, W = pred.shape[:2]
-    if _backend(backend, torch.device("cpu")) == "opencv":
+    kind = _backend(backend, torch.device("cpu"), ssim=False)
+    if kind == "numba":  # the numba kernel only sums: the map comes from OpenCV (else torch)
+        kind = "opencv" if _cv2() is not None else "torch"
+    if kind == "opencv":
         worker = _OpenCVSSIM((H, W), taps, c1, c2, r)
         maps = worker.maps(np.ascontiguousarray(pred), np.ascontiguousarray(gt))
         return worker.formula(*maps, [np.empty_like(maps[0]) for _ in range(4)]).reshape(H, W, 3)
