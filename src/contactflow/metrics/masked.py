@@ -19,14 +19,15 @@ Definitions (per frame; a clip's value is the mean over its frames):
 The peak value R (``data_range``) is 255 for uint8 frames; any other dtype needs it explicitly
 (a float frame may be in [0, 1] or [0, 255], and guessing changes the score).
 
-Backends (``backend=``): on the CPU, OpenCV when it is installed (``"opencv"``, the default there):
-SSIM filters four float64 maps with ``cv2.sepFilter2D`` and evaluates the formula over strips of
-rows that stay in cache, frames spread over ``threads`` Python threads (OpenCV releases the GIL);
-PSNR of uint8 frames sums exact integer squares with OpenCV (other dtypes: numpy float64). On CUDA,
-or on the CPU without OpenCV (``"torch"``), both run in torch, float64 (the CPU torch SSIM runs over
-strips of rows). Every backend equals scikit-image to round-off. Pixels outside the valid region
-never enter a sum (``where``/a mask, not a multiply), so NaN/inf there cannot poison the value; a
-non-finite value inside the valid region is an error naming the frame. SSIM is computed only where
+Backends (``backend=``): on the CPU ``"auto"`` is numba when installed (SSIM: one fused pass per
+frame, :func:`_ssim_rows`), else OpenCV when installed (SSIM: four float64 ``cv2.sepFilter2D`` maps
+and the formula over cache-resident strips of rows; PSNR of uint8 frames: ``cv2.norm``; PSNR has
+no numba code and uses OpenCV), else torch; frames are spread over ``threads`` Python threads
+(numba and OpenCV release the GIL). On CUDA (or ``"torch"``) both run in torch, float64 (the CPU
+torch SSIM runs over strips of rows; its PSNR is numpy). Every backend equals scikit-image to
+round-off. Pixels outside the valid region never enter a sum (``where``/a mask/a branch, not a
+multiply), so NaN/inf there cannot poison the value; a non-finite value inside the valid region
+is an error naming the frame. SSIM is computed only where
 it is scored: an interior pixel's 11x11 window never needs padding.
 """
 
@@ -198,7 +199,7 @@ def _backend(backend: str, dev: torch.device, ssim: bool = True) -> str:
 
 
 def _threads(threads: int | None) -> int:
-    """CPU threads for the OpenCV backend: ``threads``, else torch's setting (``OMP_NUM_THREADS``)."""
+    """CPU threads of the numba/OpenCV backends: ``threads``, else torch's setting (``OMP_NUM_THREADS``)."""
     n = torch.get_num_threads() if threads is None else threads
     if not (isinstance(n, int) and n >= 1):
         raise ValidationError("threads", "a positive integer or None", repr(threads))
