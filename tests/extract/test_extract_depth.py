@@ -47,3 +47,37 @@ def test_foundationstereo_needs_its_weights_by_path(tmp_path):
     with pytest.raises(ValidationError):
         make_estimator("monocular")
     assert make_estimator("dataset") is None
+
+
+def test_simulated_stereo_pair_gives_depth_close_to_the_renderers():
+    from contactflow.sim import SimConfig, simulate_episode
+
+    b = 0.06
+    cfg = SimConfig(embodiment="panda", objects=("lego",), width=160, height=120, num_frames=3,
+                    force_failure_mode="none", distractors=(0, 0), stereo_baseline_m=b)
+    ep = simulate_episode(cfg, seed=3)
+    left, right = ep.cameras["exterior"], ep.cameras["exterior_right"]
+    assert ep.metadata["stereo"] == {"exterior": {"right_camera": "exterior_right", "baseline_m": b}}
+    assert right.depth is None and right.segmentation is None  # RGB only
+    np.testing.assert_allclose(right.camera.K, left.camera.K)
+    rel = np.linalg.inv(left.camera.T_world_cam) @ right.camera.T_world_cam  # rectified: x shift only
+    np.testing.assert_allclose(rel, np.eye(4) + np.pad([[b]], ((0, 3), (3, 0))), atol=1e-9)
+    gt = np.asarray(left.depth.read_all(), np.float64)
+    seg = np.asarray(left.segmentation.read_all())
+    add_stereo_depth(ep, SGBMStereo(), cameras=["exterior"])  # the camera has depth: nothing replaced
+    assert "exterior" not in ep.metadata["depth"]
+    add_stereo_depth(ep, SGBMStereo(), cameras=["exterior"], replace=True)
+    assert ep.metadata["depth"]["exterior"] == {"estimator": "sgbm", "baseline_m": b}
+    est = np.asarray(ep.cameras["exterior"].depth.read_all(), np.float64)
+    ids = [k for k, v in left.segmentation_labels.items() if v.startswith(("object/", "robot/"))]
+    fg = np.isin(seg, ids)
+    ok = fg & np.isfinite(est)
+    err = np.median(np.abs(est - gt)[ok])
+    assert ok.sum() > 0.8 * fg.sum() and err < 0.02, (ok.sum() / fg.sum(), err)  # measured 0.99, 0.011 m
+
+
+def test_simulated_stereo_baseline_is_checked():
+    from contactflow.sim import SimConfig
+
+    with pytest.raises(ValidationError, match="stereo_baseline_m"):
+        SimConfig(stereo_baseline_m=0.001)

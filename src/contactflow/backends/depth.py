@@ -11,7 +11,9 @@ where there is no second view). Here:
   downloaded); it needs the FoundationStereo code (github.com/NVlabs/FoundationStereo) on the
   path;
 - ``add_stereo_depth(episode, estimator)``: fills ``stream.depth`` of every camera that has a
-  stereo recording (DROID raw: ``metadata["droid"]["stereo"]``) and no depth yet;
+  stereo recording (DROID raw: ``metadata["droid"]["stereo"]``, a side-by-side MP4; the
+  simulator's ``--stereo-baseline``: ``metadata["stereo"]``, a right camera stream of the
+  episode) and no depth yet (``replace=True``: also over the dataset's depth);
 - ``require_depth(episode, camera)``: the clear error when a camera has no depth and nothing
   to estimate it from.
 """
@@ -158,26 +160,53 @@ def stereo_pairs(path: str | Path, length: int) -> tuple[np.ndarray, np.ndarray]
     return frames[:, :, :w], frames[:, :, w:2 * w]
 
 
-def add_stereo_depth(episode, estimator: DepthEstimator, cameras: list[str] | None = None):
+def stereo_entries(metadata: dict) -> dict:
+    """``{camera: {"path" | "right_camera", "baseline_m"}}``: the stereo pairs an episode lists,
+    in ``metadata["stereo"]`` (the simulator) or ``metadata[<source>]["stereo"]`` (DROID raw)."""
+    stereo = {}
+    for value in [metadata] + list(metadata.values()):
+        if isinstance(value, dict) and isinstance(value.get("stereo"), dict):
+            stereo.update(value["stereo"])
+    return stereo
+
+
+def _right_frames(episode, name: str, entry: dict) -> tuple[np.ndarray, np.ndarray, str]:
+    """(left, right, where) frames of camera ``name``'s stereo pair."""
+    if "right_camera" in entry:
+        right_name = entry["right_camera"]
+        if right_name not in episode.cameras:
+            raise ValidationError(f"episode {episode.episode_id} metadata.stereo[{name}].right_camera",
+                                  f"a camera of the episode ({sorted(episode.cameras)})", repr(right_name))
+        left = np.asarray(episode.cameras[name].rgb.read_all() if hasattr(episode.cameras[name].rgb, "read_all")
+                          else episode.cameras[name].rgb)
+        rs = episode.cameras[right_name].rgb
+        right = np.asarray(rs.read_all() if hasattr(rs, "read_all") else rs)
+        return left, right, f"cameras[{right_name}]"
+    left, right = stereo_pairs(entry["path"], episode.num_frames)
+    return left, right, str(entry["path"])
+
+
+def add_stereo_depth(episode, estimator: DepthEstimator, cameras: list[str] | None = None, replace: bool = False):
     """Fill ``depth`` of the episode's cameras that have a stereo recording and no depth (in place).
 
     Stereo recordings are listed by the reader in ``episode.metadata[<source>]["stereo"]``
-    (``{camera: {"path", "baseline_m"}}``; DROID raw). ``episode.metadata["depth"]`` records the
-    estimator per camera. Returns the episode.
+    (``{camera: {"path", "baseline_m"}}``; DROID raw) or by the simulator in
+    ``episode.metadata["stereo"]`` (``{camera: {"right_camera", "baseline_m"}}``).
+    ``replace``: estimate also where the camera has depth (the estimate replaces it; the
+    explicit ``extract --depth sgbm`` on a dataset that has both). ``episode.metadata["depth"]``
+    records the estimator per camera. Returns the episode.
     """
-    stereo = {}
-    for value in episode.metadata.values():
-        if isinstance(value, dict) and isinstance(value.get("stereo"), dict):
-            stereo.update(value["stereo"])
+    stereo = stereo_entries(episode.metadata)
     done = {}
     for name, stream in list(episode.cameras.items()):
-        if stream.depth is not None or name not in stereo or (cameras is not None and name not in cameras):
+        if (stream.depth is not None and not replace) or name not in stereo or (cameras is not None
+                                                                                 and name not in cameras):
             continue
         cam = stream.require_calibration("stereo depth")
-        left, right = stereo_pairs(stereo[name]["path"], episode.num_frames)
-        if left.shape[1:3] != (cam.height, cam.width):
-            raise ValidationError(f"cameras[{name}] stereo frames", f"{cam.width}x{cam.height} halves",
-                                  f"{left.shape[2]}x{left.shape[1]}", stereo[name]["path"])
+        left, right, where = _right_frames(episode, name, stereo[name])
+        if left.shape[1:3] != (cam.height, cam.width) or right.shape != left.shape:
+            raise ValidationError(f"cameras[{name}] stereo frames", f"{cam.width}x{cam.height} left and right",
+                                  f"{left.shape[2]}x{left.shape[1]} and {right.shape[2]}x{right.shape[1]}", where)
         depth = np.stack([estimator.estimate(left[t], right[t], cam.K, float(stereo[name]["baseline_m"]))
                           for t in range(episode.num_frames)])
         episode.cameras[name] = dataclasses.replace(stream, depth=ArrayFrames(depth, f"cameras[{name}].depth"))
@@ -191,7 +220,7 @@ def require_depth(episode, camera: str) -> None:
     stream = episode.cameras[camera]
     if stream.depth is not None:
         return
-    has_stereo = any(isinstance(v, dict) and camera in (v.get("stereo") or {}) for v in episode.metadata.values())
+    has_stereo = camera in stereo_entries(episode.metadata)
     if has_stereo:
         fix = "--depth sgbm (or --depth foundationstereo --depth-weights PATH): this camera has a stereo recording"
     elif episode.metadata.get("source") in ("lerobot", "droid_lerobot"):

@@ -45,6 +45,9 @@ def register(subparsers) -> None:
                    help="number of distractor objects, drawn uniformly")
     p.add_argument("--cameras", type=int, default=1, help="static exterior cameras per episode")
     p.add_argument("--wrist-camera", action="store_true", help="also record a wrist camera")
+    p.add_argument("--stereo-baseline", type=float, default=0.0, metavar="M",
+                   help="also render a rectified right view ('<camera>_right', RGB only) of every exterior camera "
+                        "this far (m) along its x axis, for extract --depth sgbm (default 0: none; ZED 2: 0.12)")
     p.add_argument("--varied", action="store_true",
                    help="the extraction benchmark's episodes (sim.config.VARIED_TASKS): pick, push and near-miss "
                         "tasks, jittered timing, tilted approaches, varied release heights, coupled fingers")
@@ -62,7 +65,8 @@ def register(subparsers) -> None:
 def build_config(args: argparse.Namespace):
     kw = dict(embodiment=args.embodiment, failure_rate=args.failure_rate, failure_modes=tuple(args.failure_modes),
               width=args.width, height=args.height, fps=args.fps, num_frames=args.frames,
-              distractors=tuple(args.distractors), num_exterior_cameras=args.cameras, wrist_camera=args.wrist_camera)
+              distractors=tuple(args.distractors), num_exterior_cameras=args.cameras, wrist_camera=args.wrist_camera,
+              stereo_baseline_m=float(getattr(args, "stereo_baseline", 0.0) or 0.0))
     if args.objects:
         kw["objects"] = tuple(args.objects)
     if getattr(args, "varied", False) or getattr(args, "task", None):

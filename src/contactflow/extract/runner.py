@@ -222,7 +222,13 @@ def _extract_one(job: ExtractJob, index: int) -> dict:
                               "seconds": time.perf_counter() - t0}
         camera = getattr(job.config, "camera", None) or episode.camera_stream(None).name
         if job.depth != "dataset":
-            add_stereo_depth(episode, make_estimator(job.depth, job.depth_weights), cameras=[camera])
+            add_stereo_depth(episode, make_estimator(job.depth, job.depth_weights), cameras=[camera], replace=True)
+            if camera not in episode.metadata.get("depth", {}):  # never the dataset's depth under --depth sgbm
+                return rec | {"status": "skipped", "reason": "missing_depth",
+                              "detail": f"--depth {job.depth}: camera {camera!r} of episode {episode.episode_id} has "
+                                        "no stereo recording to estimate depth from (use --depth dataset, or a "
+                                        "dataset with stereo pairs: DROID raw, contactflow simulate "
+                                        "--stereo-baseline)", "seconds": time.perf_counter() - t0}
         try:
             require_depth(episode, camera)
         except ValidationError as exc:

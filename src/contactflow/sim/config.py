@@ -216,6 +216,10 @@ class SimConfig:
         num_exterior_cameras: static exocentric cameras (``"exterior"``, ``"exterior_2"`` ...).
         wrist_camera: also record a camera rigidly mounted on the hand (``"wrist"``, moving).
         wrist_fov_deg: vertical field of view of the wrist camera.
+        stereo_baseline_m: 0 (off) or the baseline (m) of a second, right view of every exterior
+            camera: ``"<name>_right"`` (RGB only) is rendered at the left camera's pose moved this
+            far along its x axis (same intrinsics: a rectified pair), and ``metadata["stereo"]``
+            lists the pairs for ``backends.depth.add_stereo_depth`` (``extract --depth sgbm``).
         camera: exterior camera ranges.
         appearance: color and lighting ranges.
         workspace: placement ranges.
@@ -251,6 +255,7 @@ class SimConfig:
     num_exterior_cameras: int = 1
     wrist_camera: bool = False
     wrist_fov_deg: float = 70.0
+    stereo_baseline_m: float = 0.0
     camera: CameraRanges = field(default_factory=CameraRanges)
     appearance: AppearanceRanges = field(default_factory=AppearanceRanges)
     workspace: WorkspaceRanges = field(default_factory=WorkspaceRanges)
@@ -295,6 +300,9 @@ class SimConfig:
             raise ValidationError("num_frames", f"None or an integer in [2, {MAX_FRAMES}]", repr(self.num_frames))
         if not 1 <= self.num_exterior_cameras <= 8:
             raise ValidationError("num_exterior_cameras", "1 to 8", repr(self.num_exterior_cameras))
+        if not (self.stereo_baseline_m == 0 or 0.01 <= self.stereo_baseline_m <= 1.0):
+            raise ValidationError("stereo_baseline_m", "0 (no right view) or a baseline in [0.01, 1] m",
+                                  repr(self.stereo_baseline_m))
         if self.frame_count > MAX_FRAMES:
             raise ValidationError("episode length", f"at most {MAX_FRAMES} frames (fps x phase durations)",
                                   f"{self.frame_count} frames")

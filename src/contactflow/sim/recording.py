@@ -37,15 +37,18 @@ class FrameRecorder:
         record_depth: keep metric depth.
         record_segmentation: keep segmentation (mapped to the scene's recorded ids).
         mounts: camera name -> (4, 4) ``T_tcp_cam`` for cameras carried by the hand.
+        rgb_only: names of cameras recorded without depth and segmentation (stereo right views).
     """
 
     def __init__(self, scene: Scene, cameras: list[RenderSpec], names: list[str], lighting: Lighting,
-                 record_depth: bool = True, record_segmentation: bool = True, mounts: dict | None = None):
+                 record_depth: bool = True, record_segmentation: bool = True, mounts: dict | None = None,
+                 rgb_only: set[str] | frozenset = frozenset()):
         self.scene = scene
         self.lighting = lighting
         self.record_depth = record_depth
         self.record_segmentation = record_segmentation
         self.mounts = dict(mounts or {})
+        self.rgb_only = set(rgb_only)
         self.cameras = [CameraRecording(n, s, moving=n in self.mounts) for n, s in zip(names, cameras)]
         self.joint_positions, self.gripper_state, self.gripper_width, self.ee_pose = [], [], [], []
         self.gripper_command, self.phase = [], []
@@ -69,11 +72,12 @@ class FrameRecorder:
             if cam.moving:
                 spec = spec.with_pose(state.ee_pose @ self.mounts[cam.name])
                 cam.poses.append(spec.camera.T_world_cam)
-            rgb, depth, raw = render(self.scene.client, spec, self.lighting, self.record_segmentation)
+            plain = cam.name in self.rgb_only
+            rgb, depth, raw = render(self.scene.client, spec, self.lighting, self.record_segmentation and not plain)
             cam.rgb.append(rgb)
-            if self.record_depth:
+            if self.record_depth and not plain:
                 cam.depth.append(depth)
-            if self.record_segmentation:
+            if self.record_segmentation and not plain:
                 cam.segmentation.append(self.scene.map_segmentation(raw))
 
     @property
@@ -88,9 +92,9 @@ class FrameRecorder:
             camera = cam.spec.camera if not cam.moving else cam.spec.camera.with_pose(poses[0])
             out[cam.name] = CameraStream(
                 cam.name, camera, np.stack(cam.rgb),
-                np.stack(cam.depth) if self.record_depth else None,
-                np.stack(cam.segmentation) if self.record_segmentation else None,
-                dict(self.scene.labels) if self.record_segmentation else {}, poses)
+                np.stack(cam.depth) if cam.depth else None,
+                np.stack(cam.segmentation) if cam.segmentation else None,
+                dict(self.scene.labels) if cam.segmentation else {}, poses)
         return out
 
     def robot_track(self) -> RobotTrack:

@@ -111,8 +111,8 @@ def simulate_episode(config: SimConfig, seed: int, episode_id: str | None = None
         episode_id: id of the episode (default ``"sim_<seed>"``).
 
     Returns:
-        An Episode with static camera ``"exterior"`` (plus ``"exterior_2"``..., ``"wrist"`` when
-        configured), the robot and object tracks, ``ground_truth["contact_patch"]`` and
+        An Episode with static camera ``"exterior"`` (plus ``"exterior_2"``..., ``"wrist"``,
+        ``"exterior_right"``... (RGB only, ``metadata["stereo"]``) when configured), the robot and object tracks, ``ground_truth["contact_patch"]`` and
         ``["contact_points"]`` (world frame, finger agents), ``success`` and ``metadata``
         (``failure_mode``, ``outcome``, ``phase`` per frame, ``seed``, ``config`` ...).
     """
@@ -125,6 +125,14 @@ def simulate_episode(config: SimConfig, seed: int, episode_id: str | None = None
              for _ in range(config.num_exterior_cameras)]
     names = ["exterior"] + [f"exterior_{i + 2}" for i in range(config.num_exterior_cameras - 1)]
     lighting = draw_lighting(cam_rng, config.appearance)
+    stereo = {}
+    if config.stereo_baseline_m > 0:  # a rectified right view of every exterior camera (x right, OpenCV axes)
+        shift = np.eye(4)
+        shift[0, 3] = config.stereo_baseline_m
+        for name, spec in list(zip(names, specs)):
+            specs.append(spec.with_pose(spec.camera.T_world_cam @ shift))
+            names.append(f"{name}_right")
+            stereo[name] = {"right_camera": f"{name}_right", "baseline_m": float(config.stereo_baseline_m)}
     g = scene.robot.spec.gripper
     mounts = {}
     if config.wrist_camera:
@@ -135,7 +143,8 @@ def simulate_episode(config: SimConfig, seed: int, episode_id: str | None = None
         mounts["wrist"] = wrist_mount(g.approach_axis, g.closing_axis)
 
     failure_mode, plan = _plan(scene, config, task_rng, seed)
-    recorder = FrameRecorder(scene, specs, names, lighting, config.record_depth, config.record_segmentation, mounts)
+    recorder = FrameRecorder(scene, specs, names, lighting, config.record_depth, config.record_segmentation, mounts,
+                             rgb_only={p["right_camera"] for p in stereo.values()})
     contacts = ContactRecorder(scene, config.contact_patch_distance, config.surface_density_per_cm2,
                                config.max_surface_points, sample_seed)
     T0 = scene.target.pose(cid)
@@ -194,6 +203,8 @@ def simulate_episode(config: SimConfig, seed: int, episode_id: str | None = None
                         "coordinates times mesh_scale); poses are T_world_object",
         "config": config.to_dict(),
     }
+    if stereo:
+        metadata["stereo"] = stereo
     return Episode(
         episode_id=episode_id or f"sim_{int(seed)}",
         fps=fps,
