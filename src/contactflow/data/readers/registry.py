@@ -85,6 +85,35 @@ IMAGE_TRANSFORMS = {"none": lambda a: a, "vflip": lambda a: a[::-1], "hflip": la
 """Fixes of a dataset's image orientation applied to every frame (RGB, depth, segmentation)."""
 
 
+LIBERO_PORT_FIX = ("--image-transform hflip (image_transform='hflip') for a port made from OpenVLA's regenerated "
+                   "LIBERO RLDS (physical-intelligence/libero, lerobot/libero_*: images stored rotated 180 degrees "
+                   "from robosuite's, i.e. mirrored against its camera model), or --image-transform none for one "
+                   "written upright in robosuite's camera convention; nothing in the files says which "
+                   "(docs/readers.md, LIBERO ports)")
+
+
+def libero_port_evidence(path: str | Path) -> str | None:
+    """Why the LeRobot dataset at ``path`` looks like a port of LIBERO, or None.
+
+    Evidence from the metadata only: image features named ``image`` and ``wrist_image`` (the
+    OpenVLA LIBERO RLDS cameras, kept by its LeRobot ports, bare or as ``observation.images.*``),
+    or ``libero`` in the dataset folder's name (``lerobot/libero_10_image``,
+    ``physical-intelligence/libero``). Whether such a port's images are rotated cannot be read
+    from it (a mirror looks like any other scene), so ``open_dataset`` asks for the transform.
+    """
+    path = Path(path)
+    info = path / "meta" / "info.json"
+    feats = (read_json(info).get("features") or {}) if info.is_file() else {}
+    images = {k.split(".")[-1]: k for k, v in feats.items()
+              if isinstance(v, dict) and v.get("dtype") in ("video", "image")}
+    if "image" in images and "wrist_image" in images:
+        return (f"its image features {images['image']!r} and {images['wrist_image']!r} are the OpenVLA LIBERO "
+                "RLDS cameras")
+    if "libero" in path.resolve().name.lower():
+        return f"its folder is named {path.resolve().name!r}"
+    return None
+
+
 def open_dataset(path: str | Path, format: str | None = "auto", *, calibration=None, extrinsics=None,
                  image_transform: str | None = None, intrinsics_size=None, embodiment: str | None = None,
                  **options):
@@ -104,6 +133,8 @@ def open_dataset(path: str | Path, format: str | None = "auto", *, calibration=N
             (``DroidConfig.embodiment``; default ``droid_panda_robotiq``).
         image_transform: one of ``IMAGE_TRANSFORMS`` applied to every frame (e.g. ``"hflip"`` for
             LIBERO ports rotated by 180 degrees, docs/readers.md); None / ``"none"`` keeps them.
+            A LeRobot dataset that looks like a LIBERO port (``libero_port_evidence``) needs it
+            given (``"hflip"`` or ``"none"``): None raises a ValidationError naming both.
         **options: further reader options: for DROID ``config=DroidConfig(...)``; for LIBERO
             ``open_width=``; for TACO ``triplets=``, ``object_model_dir=``; for RLBench ``base_pose=``,
             ``fps=``; for AgiBot World ``arm=``, ``gripper_closed_at=``.
@@ -123,6 +154,12 @@ def open_dataset(path: str | Path, format: str | None = "auto", *, calibration=N
     if transform not in IMAGE_TRANSFORMS:
         raise ValidationError("image_transform", f"one of {sorted(IMAGE_TRANSFORMS)}", repr(image_transform))
     fmt = detect_format(path) if format == "auto" else format
+    if fmt == "lerobot" and image_transform is None:
+        evidence = libero_port_evidence(path)
+        if evidence:
+            raise ValidationError("image_transform (--image-transform)", LIBERO_PORT_FIX,
+                                  f"none given, and the dataset looks like a LIBERO port ({evidence})",
+                                  Path(path) / "meta" / "info.json")
     droid = {k: v for k, v in (("intrinsics_size", intrinsics_size), ("embodiment", embodiment)) if v is not None}
     if droid:
         if fmt not in ("droid_lerobot", "droid_raw"):
