@@ -141,3 +141,13 @@ def test_ray_tasks_on_a_local_ray_with_two_cpus(handmade_dataset, tmp_path, monk
                        workers=2, ray_address="local", progress=False).to_dict()
     assert s["status"] == {"done": 3}
     assert sorted(r["id"] for r in _done(out)) == ["hm-0", "hm-1", "hm-2"]
+
+
+def test_estimated_depth_is_never_the_datasets_depth_in_disguise(handmade_dataset, tmp_path):
+    pytest.importorskip("cv2")
+    out = tmp_path / "out"  # the hand-made episodes have depth but no stereo pair
+    summary = run_extraction(ExtractJob(str(handmade_dataset), str(out), depth="sgbm", limit=1),
+                             progress=False).to_dict()
+    assert summary["status"] == {"skipped": 1}
+    rec = [json.loads(line) for line in (out / "manifest.jsonl").read_text().splitlines()][0]
+    assert rec["reason"] == "missing_depth" and "--stereo-baseline" in rec["detail"]
