@@ -112,8 +112,9 @@ def simulate_episode(config: SimConfig, seed: int, episode_id: str | None = None
 
     Returns:
         An Episode with static camera ``"exterior"`` (plus ``"exterior_2"``..., ``"wrist"``,
-        ``"exterior_right"``... (RGB only, ``metadata["stereo"]``) when configured), the robot and object tracks, ``ground_truth["contact_patch"]`` and
-        ``["contact_points"]`` (world frame, finger agents), ``success`` and ``metadata``
+        ``"exterior_right"``... (RGB only, ``metadata["stereo"]``) when configured), the robot
+        and object tracks, ``ground_truth["contact_patch"]`` and ``["contact_points"]`` (world
+        frame, finger agents), ``success`` and ``metadata``
         (``failure_mode``, ``outcome``, ``phase`` per frame, ``seed``, ``config`` ...).
     """
     import pybullet as p
