@@ -223,7 +223,8 @@ def _extract_one(job: ExtractJob, index: int) -> dict:
         camera = getattr(job.config, "camera", None) or episode.camera_stream(None).name
         if job.depth != "dataset":
             add_stereo_depth(episode, make_estimator(job.depth, job.depth_weights), cameras=[camera], replace=True)
-            if camera not in episode.metadata.get("depth", {}):  # never the dataset's depth under --depth sgbm
+            if camera not in episode.metadata.get("depth", {}) and episode.cameras[camera].depth is not None:
+                # never the dataset's depth under --depth sgbm (no depth at all: require_depth names the fix)
                 return rec | {"status": "skipped", "reason": "missing_depth",
                               "detail": f"--depth {job.depth}: camera {camera!r} of episode {episode.episode_id} has "
                                         "no stereo recording to estimate depth from (use --depth dataset, or a "
