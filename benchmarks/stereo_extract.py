@@ -6,6 +6,7 @@ For each embodiment this runs the CLI (the commands are printed and stored in th
         --varied --object-scale 0.6 1.1 --objects lego jenga cube_small duck mug sphere_small 'toys/*' --seed S
     contactflow extract --dataset DIR/E --out DIR/E_true --score --json            # + kinematics-only, oracle_pose
     contactflow extract --dataset DIR/E --out DIR/E_sgbm --score --depth sgbm --no-baselines --allow-skips --json
+    contactflow extract ... --depth sgbm --max-invalid-depth 0.9 ...   # the depth QC gate at 90% unknown
 
 Both extractions use the ``oracle_masks`` backends without sensor noise, so the depth is the only
 difference: the renderer's depth of ``exterior`` ("true depth") or ``backends.depth.SGBMStereo``
@@ -88,6 +89,7 @@ def table(result: dict) -> str:
     for emb, r in result["embodiments"].items():
         for label, s in (("true depth (renderer), pipeline oracle_masks", r["true"]),
                          ("SGBM stereo depth, pipeline oracle_masks", r["sgbm"]),
+                         ("SGBM stereo depth, --max-invalid-depth 0.9", r["sgbm_gate09"]),
                          ("kinematics-only baseline (no depth)", r["kinematics_only"]),
                          ("upper bound: oracle_pose, true depth", r["oracle_pose"])):
             ch = s.get("chamfer_mm")
@@ -126,8 +128,12 @@ def main(argv: list[str] | None = None) -> int:
                                result["commands"]))
         sgbm = json.loads(_run(["extract", "--dataset", str(data), "--out", str(a.out / f"{emb}_sgbm"), "--depth",
                                 "sgbm", "--no-baselines", *common], result["commands"]))
+        loose = json.loads(_run(["extract", "--dataset", str(data), "--out", str(a.out / f"{emb}_sgbm_gate09"),
+                                 "--depth", "sgbm", "--max-invalid-depth", "0.9", "--no-baselines", *common],
+                                result["commands"]))
         result["embodiments"][emb] = {
-            "true": true["score"][emb], "sgbm": sgbm["score"][emb],
+            "true": true["score"][emb], "sgbm": sgbm["score"][emb], "sgbm_gate09": loose["score"][emb],
+            "sgbm_gate09_not_done": loose.get("not_done", {}),
             "kinematics_only": true["baselines"]["kinematics_only"]["score"][emb],
             "oracle_pose": true["baselines"]["oracle_pose"]["score"][emb],
             "sgbm_not_done": sgbm.get("not_done", {}), "true_not_done": true.get("not_done", {}),

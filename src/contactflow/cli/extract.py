@@ -55,6 +55,10 @@ def register(subparsers) -> None:
     p.add_argument("--depth", default="dataset", choices=("dataset", "sgbm", "foundationstereo"),
                    help="depth source: the dataset's own, or estimated from its stereo recordings (DROID raw)")
     p.add_argument("--depth-weights", default=None, help="FoundationStereo checkpoint (.pth, cfg.yaml beside it)")
+    p.add_argument("--max-invalid-depth", type=float, default=None, metavar="F",
+                   help="skip an episode as invalid_depth when more than this fraction of its reference frame's "
+                        "depth is unknown (default 0.5; stereo leaves textureless surfaces and the leftmost "
+                        "max-disparity columns unknown)")
     h = p.add_argument_group("human demonstrations (docs/human.md)")
     h.add_argument("--pipeline", default="auto", choices=("auto", "robot", "human"),
                    help="auto: human for TACO / OakInk2 datasets, robot otherwise")
@@ -69,7 +73,11 @@ def run(args: argparse.Namespace) -> int:
     if not 1 <= args.workers <= 256:
         raise ValidationError("--workers", "1 to 256 worker processes", repr(args.workers))
 
-    job = ExtractJob(args.dataset, args.out, args.backends, RobotExtractionConfig(camera=args.camera),
+    if args.max_invalid_depth is not None and not 0.0 <= args.max_invalid_depth <= 1.0:
+        raise ValidationError("--max-invalid-depth", "a fraction in [0, 1]", repr(args.max_invalid_depth))
+    robot_cfg = RobotExtractionConfig(camera=args.camera) if args.max_invalid_depth is None else \
+        RobotExtractionConfig(camera=args.camera, max_invalid_depth=args.max_invalid_depth)
+    job = ExtractJob(args.dataset, args.out, args.backends, robot_cfg,
                      args.score, args.nouns, options_from_args(args), args.depth, args.depth_weights,
                      baselines=not args.no_baselines, noise=parse_noise(args.noise), limit=args.limit,
                      pipeline=args.pipeline)
