@@ -151,3 +151,11 @@ def test_estimated_depth_is_never_the_datasets_depth_in_disguise(handmade_datase
     assert summary["status"] == {"skipped": 1}
     rec = [json.loads(line) for line in (out / "manifest.jsonl").read_text().splitlines()][0]
     assert rec["reason"] == "missing_depth" and "--stereo-baseline" in rec["detail"]
+
+
+def test_the_depth_gate_flag_is_a_fraction(handmade_dataset, tmp_path, capsys):
+    from contactflow.cli.main import main
+
+    rc = main(["extract", "--dataset", str(handmade_dataset), "--out", str(tmp_path / "o"),
+               "--max-invalid-depth", "50"])
+    assert rc != 0 and "--max-invalid-depth" in capsys.readouterr().err
