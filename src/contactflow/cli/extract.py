@@ -53,7 +53,8 @@ def register(subparsers) -> None:
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--depth", default="dataset", choices=("dataset", "sgbm", "foundationstereo"),
-                   help="depth source: the dataset's own, or estimated from its stereo recordings (DROID raw)")
+                   help="depth source: the dataset's own, or estimated from its stereo recordings (DROID raw, "
+                        "contactflow simulate --stereo-baseline)")
     p.add_argument("--depth-weights", default=None, help="FoundationStereo checkpoint (.pth, cfg.yaml beside it)")
     p.add_argument("--max-invalid-depth", type=float, default=None, metavar="F",
                    help="skip an episode as invalid_depth when more than this fraction of its reference frame's "
