@@ -226,3 +226,28 @@ def test_a_missing_joint_field_names_the_observation(tmp_path):
                 sys_modules[n] = m
     with pytest.raises(FileFormatError, match=r"low_dim_obs\.pkl: observation 2 has no 'joint_positions'"):
         open_dataset(tmp_path / "rl", base_pose=np.eye(4)).load_episode(0)
+
+
+def test_base_pose_flag_from_xyz_or_a_json_file_and_refused_for_other_formats(tmp_path):
+    import argparse
+
+    from contactflow.cli.dataset_args import add_dataset_arguments, open_from_args
+    from contactflow.data.readers.registry import parse_base_pose
+
+    p = argparse.ArgumentParser()
+    add_dataset_arguments(p)
+    want = np.eye(4)
+    want[:3, 3] = [-0.3, 0.0, 0.752]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a given base pose: no missing-base warning
+        ep = open_from_args(ROOT, p.parse_args(["--base-pose=-0.3,0,0.752"])).load_episode(0)
+    np.testing.assert_allclose(ep.robot.T_world_base, want)
+    f = tmp_path / "base.json"
+    f.write_text(json.dumps(want.tolist()))
+    assert parse_base_pose(str(f)) == want.tolist()
+    for bad in ("1,2", "a,b,c", [[1, 0], [0, 1]]):
+        with pytest.raises(ValidationError, match="base_pose"):
+            parse_base_pose(bad)
+    lerobot = Path(__file__).resolve().parents[1] / "fixtures" / "upstream" / "lerobot" / "lerobot_v30_plain"
+    with pytest.raises(ValidationError, match="RLBench only"):
+        open_from_args(lerobot, p.parse_args(["--base-pose", "0,0,0"]))

@@ -10,7 +10,7 @@ from contactflow.data.readers.registry import FORMATS, IMAGE_TRANSFORMS, dataset
 
 def add_dataset_arguments(p: argparse.ArgumentParser) -> None:
     """``--format``, ``--calibration``, ``--extrinsics``, ``--image-transform``, ``--intrinsics-size``,
-    ``--embodiment`` (docs/readers.md)."""
+    ``--embodiment``, ``--base-pose`` (docs/readers.md)."""
     g = p.add_argument_group("dataset reading (docs/readers.md)")
     g.add_argument("--format", default="auto", choices=FORMATS,
                    help="dataset format (default: detected from the files)")
@@ -24,13 +24,18 @@ def add_dataset_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--embodiment", default=None,
                    help="DROID: the registered embodiment that recorded the data (default droid_panda_robotiq, "
                         "DROID's Franka + Robotiq 2F-85; 'panda' for a Franka hand)")
+    g.add_argument("--base-pose", default=None, metavar="X,Y,Z|FILE",
+                   help="RLBench: the robot base in RLBench's world (its files do not store it): x,y,z in meters "
+                        "(base axes = world axes; --base-pose=-0.3,0,0.75 when x is negative) or a JSON file with "
+                        "the 4x4 T_world_base")
 
 
 def options_from_args(args: argparse.Namespace) -> dict:
     """The ``open_dataset`` keyword arguments the flags give (JSON-serializable)."""
     return dataset_options(getattr(args, "format", None), getattr(args, "calibration", None),
                            getattr(args, "extrinsics", None), getattr(args, "image_transform", None),
-                           getattr(args, "intrinsics_size", None), getattr(args, "embodiment", None))
+                           getattr(args, "intrinsics_size", None), getattr(args, "embodiment", None),
+                           getattr(args, "base_pose", None))
 
 
 def open_from_args(path: str | Path, args: argparse.Namespace):

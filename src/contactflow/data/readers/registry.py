@@ -6,6 +6,7 @@ Every reader has ``len(ds)``, ``ds.episode_ids`` and ``ds.load_episode(index_or_
 from __future__ import annotations
 
 import dataclasses
+import json
 from pathlib import Path
 
 import numpy as np
@@ -169,6 +170,11 @@ def open_dataset(path: str | Path, format: str | None = "auto", *, calibration=N
             droid["intrinsics_size"] = parse_size(droid["intrinsics_size"])
         config = options.pop("config", None) or DroidConfig()
         options["config"] = dataclasses.replace(config, **droid)
+    if "base_pose" in options:
+        if fmt != "rlbench":
+            raise ValidationError("base_pose (--base-pose)", f"none for a {fmt} dataset (RLBench only)",
+                                  "a base pose", path)
+        options["base_pose"] = parse_base_pose(options["base_pose"])
     ds = _open(path, fmt, calibration, extrinsics, options)
     return ds if transform == "none" else TransformedDataset(ds, transform)
 
@@ -314,10 +320,38 @@ def parse_size(value) -> tuple[int, int]:
     return w, h
 
 
+def parse_base_pose(value) -> list:
+    """RLBench's robot base in its world (``T_world_base``, 4x4 as nested lists) from ``"x,y,z"`` (a
+    translation, base axes = world axes, meters), a JSON file holding a 4x4 matrix, or a 4x4 array."""
+    field = "base_pose (--base-pose)"
+    want = "x,y,z in meters, or a JSON file with a 4x4 T_world_base"
+    if isinstance(value, (str, Path)) and Path(value).is_file():
+        try:
+            value = json.loads(Path(value).read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise FileFormatError(value, f"not a JSON 4x4 matrix ({exc})") from exc
+    if isinstance(value, str):
+        try:
+            xyz = [float(v) for v in value.split(",")]
+        except ValueError as exc:
+            raise ValidationError(field, want, repr(value)) from exc
+        if len(xyz) != 3:
+            raise ValidationError(field, want, repr(value))
+        T = np.eye(4)
+        T[:3, 3] = xyz
+        return T.tolist()
+    T = np.asarray(value, dtype=float)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)) or not np.allclose(T[3], [0, 0, 0, 1]):
+        raise ValidationError(field, want, f"shape {T.shape}" if T.shape != (4, 4) else repr(T.tolist()))
+    return T.tolist()
+
+
 def dataset_options(format: str | None = None, calibration=None, extrinsics=None, image_transform=None,
-                    intrinsics_size=None, embodiment=None) -> dict:
+                    intrinsics_size=None, embodiment=None, base_pose=None) -> dict:
     """The keyword arguments of ``open_dataset`` as a JSON-serializable dict (what configs store)."""
     out = {"format": format or "auto"}
+    if base_pose is not None:
+        out["base_pose"] = parse_base_pose(base_pose)
     for k, v in (("calibration", calibration), ("extrinsics", extrinsics), ("image_transform", image_transform),
                  ("embodiment", embodiment)):
         if v is not None:
