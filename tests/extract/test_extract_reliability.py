@@ -22,6 +22,7 @@ from contactflow.core.io import load_flow
 from contactflow.core.locking import OutputLock
 from contactflow.extract import runner
 from contactflow.extract.runner import ExtractJob, run_extraction
+from procs import alive, children
 
 EP1 = "contactflow/episode_000001/"
 VIDEO = "videos/observation.images.exterior/chunk-000/file-000.mp4"
@@ -163,29 +164,6 @@ def test_a_lock_of_a_killed_process_does_not_block(tmp_path):
 
 
 # ---------------------------------------------------------------- workers die with the parent
-def children(pid: int) -> list[int]:
-    """Live processes whose parent is ``pid`` (Linux /proc)."""
-    out = []
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                stat = (d / "stat").read_text()
-            except OSError:
-                continue
-            fields = stat[stat.rindex(")") + 2:].split()
-            if int(fields[1]) == pid and fields[0] != "Z":
-                out.append(int(d.name))
-    return out
-
-
-def alive(pid: int) -> bool:
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return False
-    return stat[stat.rindex(")") + 2:].split()[0] != "Z"
-
-
 DRIVER = textwrap.dedent('''
     import signal, sys
     sys.path[:0] = [{here!r}, {tmp!r}]

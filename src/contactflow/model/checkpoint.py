@@ -9,7 +9,6 @@ from pathlib import Path
 
 import torch
 
-from contactflow.core.atomic import TMP_MARKER
 from contactflow.core.errors import FileFormatError, ValidationError
 from contactflow.model.world_model import MANIFEST, ContactFlowWorldModel
 
@@ -153,8 +152,9 @@ def strip_machine_paths(path: str | Path) -> list[Path]:
 
 
 def write_model_card(path: str | Path, model: ContactFlowWorldModel, *, title: str, intended_use: str,
-                     training_data: str, recipe: str, results: str, limits: str) -> Path:
-    """``README.md``: what the model is for, what it was trained on, how, what was measured and its limits."""
+                     training_data: str, recipe: str, results: str, limits: str, name: str | None = None) -> Path:
+    """``README.md``: what the model is for, what it was trained on, how, what was measured and its limits.
+    ``name``: what the load example calls the model (default: the folder's name)."""
     preset = model.preset
     counts = model.parameter_counts()
     text = f"""# {title}
@@ -171,7 +171,7 @@ Contact-flow-conditioned world model (`contactflow`), preset `{preset.name}` ({p
 
 ```python
 import contactflow
-wm = contactflow.load_world_model("{Path(path).name.split(TMP_MARKER)[0]}")   # or the folder's path
+wm = contactflow.load_world_model("{name or Path(path).name}")   # or the folder's path
 video = wm.imagine(first_frame, flow, camera)            # (T, H, W, 3) uint8
 ```
 

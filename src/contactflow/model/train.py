@@ -459,15 +459,17 @@ def train(config: TrainConfig, progress: bool = True, on_start=None) -> dict:
             model.save_pretrained(tmp, include_backbone=include_backbone and config.lora_rank == 0,
                                   extra={"train": {"steps": step, "config": config.to_dict()}})
             dataset.checkpoint_processor().save_pretrained(tmp)  # the processor travels with the weights
-            _finish_final(tmp, model, config, dataset, step, last_loss, log_path)
+            _finish_final(tmp, model, config, dataset, step, last_loss, log_path, name=final.name)
     accelerator.wait_for_everyone()
     accelerator.end_training()
     return {"steps": step, "loss": last_loss, "seconds": time.time() - t_start, "output_dir": str(out),
             "final": str(final), "log": str(log_path), "stopped_early": stopped_early}
 
 
-def _finish_final(final: Path, model, config: TrainConfig, dataset, step: int, loss: float, log_path: Path) -> None:
-    """The diffusers layout (full checkpoints), no machine paths, the recipe and a model card."""
+def _finish_final(final: Path, model, config: TrainConfig, dataset, step: int, loss: float, log_path: Path,
+                  name: str | None = None) -> None:
+    """The diffusers layout (full checkpoints), no machine paths, the recipe and a model card
+    (``name``: the folder's final name; ``final`` may be its temporary sibling)."""
     (final / "train_config.json").write_text(json.dumps(config.to_dict(), indent=2))
     if (final / "transformer").is_dir():
         write_diffusers_index(final, model)
@@ -482,7 +484,7 @@ def _finish_final(final: Path, model, config: TrainConfig, dataset, step: int, l
                     f"agent-masked PSNR {v['val_psnr_masked']:.2f} dB, SSIM {v['val_ssim_masked']:.3f}.")
     d = config.data
     write_model_card(
-        final, model, title=f"{Path(config.output_dir).name}: contactflow world model ({config.preset})",
+        final, model, name=name, title=f"{Path(config.output_dir).name}: contactflow world model ({config.preset})",
         intended_use="Research: imagining short robot/human manipulation clips from a first frame and a "
                      "contact flow, on scenes like the training data. Not for deployment or for scenes, cameras "
                      "or embodiments unlike those below (the processor warns when inputs differ).",

@@ -39,6 +39,7 @@ from contactflow.core.errors import FileFormatError, ValidationError, require
 from contactflow.core.transforms import pose_from_pos_quat
 from contactflow.data.episode import CameraStream, Episode, RobotTrack
 from contactflow.data.frames import ArrayFrames, VideoFrames
+from contactflow.data.readers.listing import ListedEpisodes
 
 AGIBOT_FPS = 30.0
 EMBODIMENT = "agibot_g1"
@@ -102,7 +103,7 @@ def read_aligned_extrinsics(path: Path, T: int) -> np.ndarray:
     return out
 
 
-class AgiBotDataset:
+class AgiBotDataset(ListedEpisodes):
     """AgiBot World episodes as Episodes (one per ``proprio_stats/<task>/<episode>``).
 
     Args:
@@ -117,6 +118,8 @@ class AgiBotDataset:
     """
 
     fps = AGIBOT_FPS
+
+    episode_noun = "AgiBot episode ids (<task>/<episode>)"
 
     def __init__(self, root: str | Path, arm: str = "right", gripper_closed_at: str = "max"):
         self.h5py = require("h5py", "readers", "reading AgiBot World proprio_stats.h5")
@@ -141,24 +144,8 @@ class AgiBotDataset:
         self._ids = [f"{t}/{e}" for t, e in self._pairs]
         self._task_info: dict[int, list] = {}
 
-    def __len__(self) -> int:
-        return len(self._pairs)
-
-    @property
-    def episode_ids(self) -> list[str]:
-        return list(self._ids)
-
-    def __iter__(self):
-        for i in range(len(self)):
-            yield self.load_episode(i)
-
     def _pair(self, index_or_id) -> tuple[int, int]:
-        if isinstance(index_or_id, str):
-            if index_or_id not in self._ids:
-                raise ValidationError("episode", f"one of {len(self._ids)} AgiBot episode ids (<task>/<episode>)",
-                                      repr(index_or_id), self.root)
-            return self._pairs[self._ids.index(index_or_id)]
-        return self._pairs[int(index_or_id)]
+        return self._pairs[self._index(index_or_id, self.root)]
 
     def _h5(self, task: int, ep: int) -> Path:
         return self.root / "proprio_stats" / str(task) / str(ep) / "proprio_stats.h5"

@@ -50,6 +50,7 @@ from contactflow.data.embodiments import EMBODIMENTS, EmbodimentSpec
 from contactflow.data.episode import CameraStream, Episode, RobotTrack
 from contactflow.data.frames import VideoFrames
 from contactflow.data.lerobot import NOMINAL_FOV_Y_DEG, LeRobotDataset
+from contactflow.data.readers.listing import ListedEpisodes
 from contactflow.data.robot_descriptions import FLANGE_TCP, ROBOTIQ_2F85_STROKE
 from contactflow.data.sidecar import read_json
 
@@ -544,7 +545,7 @@ def _warn_uncalibrated(names: list[str]) -> None:
                       "(episode.metadata['uncalibrated_cameras'] lists them per episode)", stacklevel=3)
 
 
-class DroidRawDataset:
+class DroidRawDataset(ListedEpisodes):
     """Raw DROID episode folders under ``root`` (or ``root`` itself), read one at a time.
 
     Args:
@@ -567,23 +568,8 @@ class DroidRawDataset:
         metas = sorted(folder.glob("metadata_*.json"))
         return metas[0].stem[len("metadata_"):] if metas else folder.name
 
-    def __len__(self) -> int:
-        return len(self.folders)
-
-    @property
-    def episode_ids(self) -> list[str]:
-        return list(self._ids)
-
     def load_episode(self, index_or_id: int | str) -> Episode:
-        if isinstance(index_or_id, str):
-            if index_or_id not in self._ids:
-                raise ValidationError("episode", f"one of {len(self._ids)} episode ids", repr(index_or_id), self.root)
-            index_or_id = self._ids.index(index_or_id)
-        return read_droid_episode(self.folders[int(index_or_id)], self.config)
-
-    def __iter__(self):
-        for i in range(len(self)):
-            yield self.load_episode(i)
+        return read_droid_episode(self.folders[self._index(index_or_id, self.root)], self.config)
 
     def __repr__(self) -> str:
         return f"DroidRawDataset({str(self.root)!r}, episodes={len(self)})"

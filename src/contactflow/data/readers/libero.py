@@ -55,6 +55,7 @@ from contactflow.data.embodiments import EMBODIMENTS
 from contactflow.data.episode import CameraStream, Episode, RobotTrack
 from contactflow.data.frames import ArrayFrames
 from contactflow.data.lerobot import NOMINAL_FOV_Y_DEG
+from contactflow.data.readers.listing import ListedEpisodes
 
 PANDA_OPEN_WIDTH = 0.08
 """Finger gap of robosuite's Panda gripper when fully open: 2 x 0.04 m joint range, meters."""
@@ -119,7 +120,7 @@ def base_pose_from_mjcf(xml_text: str, body: str = "robot0_base") -> np.ndarray 
     return search(world, np.eye(4))
 
 
-class LiberoDataset:
+class LiberoDataset(ListedEpisodes):
     """LIBERO demonstrations in one HDF5 file or a folder of them, read as Episodes.
 
     Args:
@@ -167,24 +168,10 @@ class LiberoDataset:
             raise FileFormatError(file, "no '/data/demo_<i>' groups")
         return sorted(demos, key=lambda k: int(_DEMO.match(k).group(1)))
 
-    def __len__(self) -> int:
-        return len(self._entries)
-
-    @property
-    def episode_ids(self) -> list[str]:
-        return list(self._ids)
-
-    def __iter__(self):
-        for i in range(len(self)):
-            yield self.load_episode(i)
 
     def load_episode(self, index_or_id: int | str) -> Episode:
         """One demonstration as an Episode (frames read into memory, flipped upright)."""
-        if isinstance(index_or_id, str):
-            if index_or_id not in self._ids:
-                raise ValidationError("episode", f"one of {len(self._ids)} episode ids", repr(index_or_id), self.path)
-            index_or_id = self._ids.index(index_or_id)
-        file, demo, episode_id = self._entries[int(index_or_id)]
+        file, demo, episode_id = self._entries[self._index(index_or_id, self.path)]
         with self._open(file) as f:
             return self._episode(f, file, demo, episode_id)
 

@@ -38,6 +38,7 @@ from contactflow.core.errors import FileFormatError, ValidationError
 from contactflow.core.transforms import invert
 from contactflow.data.episode import CameraStream, Episode, HandTrack, ObjectTrack
 from contactflow.data.frames import ArrayFrames
+from contactflow.data.readers.listing import ListedEpisodes
 from contactflow.data.safe_pickle import load_pickle
 
 OAKINK2_FPS = 30.0
@@ -154,7 +155,7 @@ def is_oakink2_root(path: str | Path) -> bool:
     return d.is_dir() and any(p.suffix == ".pkl" for p in d.iterdir())
 
 
-class OakInk2Dataset:
+class OakInk2Dataset(ListedEpisodes):
     """An OakInk2 root as a dataset of views: one episode per (sequence, camera with images).
 
     Sequences are the ``anno_preview/<seq_token>.pkl`` files; the views of a sequence are the
@@ -165,6 +166,8 @@ class OakInk2Dataset:
     """
 
     fps = OAKINK2_FPS
+
+    episode_noun = "OakInk2 view ids"
 
     def __init__(self, root: str | Path):
         self.root = Path(root)
@@ -184,24 +187,8 @@ class OakInk2Dataset:
         self._ids = [f"oakink2/{s}/{c}" for s, c in self._views]
         self._lengths: dict[str, int] = {}
 
-    def __len__(self) -> int:
-        return len(self._views)
-
-    @property
-    def episode_ids(self) -> list[str]:
-        return list(self._ids)
-
-    def __iter__(self):
-        for i in range(len(self)):
-            yield self.load_episode(i)
-
     def _view(self, index_or_id: int | str) -> tuple[str, str]:
-        if isinstance(index_or_id, str):
-            if index_or_id not in self._ids:
-                raise ValidationError("episode", f"one of {len(self._ids)} OakInk2 view ids", repr(index_or_id),
-                                      self.root)
-            return self._views[self._ids.index(index_or_id)]
-        return self._views[int(index_or_id)]
+        return self._views[self._index(index_or_id, self.root)]
 
     def episode_length(self, index_or_id: int | str) -> int:
         """Frames of a view: the annotation's ``frame_id_list`` (no image decoded)."""

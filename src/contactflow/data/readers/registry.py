@@ -214,14 +214,12 @@ def _open(path, fmt: str, calibration, extrinsics, options: dict):
     return LiberoDataset(path, **options)
 
 
-class CalibratedDataset:
-    """A reader whose episodes' cameras get a user calibration (``data.calibration``): LeRobot
-    datasets, which store no camera model."""
+class _MappedDataset:
+    """A reader whose episodes pass through ``_apply`` as they are loaded; everything else is the
+    wrapped reader's."""
 
-    def __init__(self, dataset, calibration):
+    def __init__(self, dataset):
         self.dataset = dataset
-        self.source = calibration if isinstance(calibration, (str, Path)) else "calibration"
-        self.calibration = read_calibration(calibration)
 
     def __getattr__(self, name):
         return getattr(self.dataset, name)
@@ -234,7 +232,20 @@ class CalibratedDataset:
             yield self.load_episode(i)
 
     def load_episode(self, index_or_id):
-        return calibrate_episode(self.dataset.load_episode(index_or_id), self.calibration, self.source)
+        return self._apply(self.dataset.load_episode(index_or_id))
+
+
+class CalibratedDataset(_MappedDataset):
+    """A reader whose episodes' cameras get a user calibration (``data.calibration``): LeRobot
+    datasets, which store no camera model."""
+
+    def __init__(self, dataset, calibration):
+        super().__init__(dataset)
+        self.source = calibration if isinstance(calibration, (str, Path)) else "calibration"
+        self.calibration = read_calibration(calibration)
+
+    def _apply(self, ep):
+        return calibrate_episode(ep, self.calibration, self.source)
 
     def __repr__(self) -> str:
         return f"CalibratedDataset({self.dataset!r}, {str(self.source)!r})"
@@ -254,14 +265,13 @@ class _TransformedFrames:
 
     @property
     def frame_shape(self) -> tuple[int, ...]:
-        shape = tuple(self.source.frame_shape)
-        return shape
+        return tuple(self.source.frame_shape)
 
     def read_all(self) -> np.ndarray:
         return np.stack([self[t] for t in range(len(self))]) if len(self) else self.source.read_all()
 
 
-class TransformedDataset:
+class TransformedDataset(_MappedDataset):
     """A reader whose episodes' frames (RGB, depth, segmentation) get one of ``IMAGE_TRANSFORMS``.
 
     Flips and 180-degree rotations keep the image size, so the camera models are left alone:
@@ -270,20 +280,10 @@ class TransformedDataset:
     """
 
     def __init__(self, dataset, transform: str):
-        self.dataset, self.transform = dataset, transform
+        super().__init__(dataset)
+        self.transform = transform
 
-    def __getattr__(self, name):
-        return getattr(self.dataset, name)
-
-    def __len__(self) -> int:
-        return len(self.dataset)
-
-    def __iter__(self):
-        for i in range(len(self)):
-            yield self.load_episode(i)
-
-    def load_episode(self, index_or_id):
-        ep = self.dataset.load_episode(index_or_id)
+    def _apply(self, ep):
         for name, stream in list(ep.cameras.items()):
             ep.cameras[name] = dataclasses.replace(stream, **{
                 k: _TransformedFrames(getattr(stream, k), self.transform)

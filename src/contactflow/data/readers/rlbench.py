@@ -50,6 +50,7 @@ from contactflow.data.embodiments import EMBODIMENTS
 from contactflow.data.episode import CameraStream, Episode, RobotTrack
 from contactflow.data.frames import ArrayFrames
 from contactflow.data.lerobot import NOMINAL_FOV_Y_DEG
+from contactflow.data.readers.listing import ListedEpisodes
 
 CAMERAS = ("left_shoulder", "right_shoulder", "overhead", "wrist", "front")
 """RLBench's cameras (``ObservationConfig``); ``active`` is not saved by the dataset generator."""
@@ -226,7 +227,7 @@ def find_rlbench_episodes(path: str | Path) -> list[Path]:
     return [p.parent for p in sorted(set(found), key=key)]
 
 
-class RLBenchDataset:
+class RLBenchDataset(ListedEpisodes):
     """RLBench demonstrations as Episodes: a dataset root, a task folder or one episode folder.
 
     Args:
@@ -239,6 +240,8 @@ class RLBenchDataset:
 
     Episode ids are ``<task>/variation<N>/episode<K>``.
     """
+
+    episode_noun = "RLBench episode ids"
 
     def __init__(self, path: str | Path, base_pose=None, fps: float = RLBENCH_FPS):
         self.path = Path(path)
@@ -259,24 +262,8 @@ class RLBenchDataset:
         var = folder.parent.parent
         return f"{var.parent.name}/{var.name}/{folder.name}"
 
-    def __len__(self) -> int:
-        return len(self._folders)
-
-    @property
-    def episode_ids(self) -> list[str]:
-        return list(self._ids)
-
-    def __iter__(self):
-        for i in range(len(self)):
-            yield self.load_episode(i)
-
     def _folder(self, index_or_id) -> tuple[Path, str]:
-        if isinstance(index_or_id, str):
-            if index_or_id not in self._ids:
-                raise ValidationError("episode", f"one of {len(self._ids)} RLBench episode ids", repr(index_or_id),
-                                      self.path)
-            index_or_id = self._ids.index(index_or_id)
-        i = int(index_or_id)
+        i = self._index(index_or_id, self.path)
         return self._folders[i], self._ids[i]
 
     def episode_length(self, index_or_id) -> int:

@@ -37,6 +37,7 @@ from contactflow.core.errors import FileFormatError, ValidationError
 from contactflow.core.transforms import invert, make_pose
 from contactflow.data.episode import CameraStream, Episode, HandTrack, ObjectTrack
 from contactflow.data.frames import VideoFrames
+from contactflow.data.readers.listing import ListedEpisodes
 from contactflow.data.safe_pickle import load_pickle
 
 TACO_FPS = 30.0
@@ -169,7 +170,7 @@ def is_taco_root(path: str | Path) -> bool:
     return (path / "Hand_Poses").is_dir() and (path / "Allocentric_Camera_Parameters").is_dir()
 
 
-class TacoDataset:
+class TacoDataset(ListedEpisodes):
     """A TACO root as a dataset of views: one episode per (sequence, allocentric camera).
 
     The paper treats every view of a human demonstration as a separate sample, so each camera
@@ -180,6 +181,8 @@ class TacoDataset:
     """
 
     fps = TACO_FPS
+
+    episode_noun = "TACO view ids"
 
     def __init__(self, root: str | Path, triplets: list[str] | None = None,
                  object_model_dir: str | Path | None = None):
@@ -219,24 +222,8 @@ class TacoDataset:
     def _id(view: tuple[str, str, str]) -> str:
         return f"taco/{view[0]}/{view[1]}/{view[2]}"
 
-    def __len__(self) -> int:
-        return len(self._views)
-
-    @property
-    def episode_ids(self) -> list[str]:
-        return list(self._ids)
-
-    def __iter__(self):
-        for i in range(len(self)):
-            yield self.load_episode(i)
-
     def _view(self, index_or_id: int | str) -> tuple[str, str, str]:
-        if isinstance(index_or_id, str):
-            if index_or_id not in self._ids:
-                raise ValidationError("episode", f"one of {len(self._ids)} TACO view ids", repr(index_or_id),
-                                      self.root)
-            return self._views[self._ids.index(index_or_id)]
-        return self._views[int(index_or_id)]
+        return self._views[self._index(index_or_id, self.root)]
 
     def episode_length(self, index_or_id: int | str) -> int:
         """Frames of a view: the hand pickle's frame count (no video decoded)."""
