@@ -4,6 +4,16 @@ import numpy as np
 import pytest
 
 from contactflow.sim import FAILURE_MODES, simulate_episode
+from contactflow.sim.tasks import UPRIGHT_TOLERANCE_DEG, rests_upright
+
+
+def test_a_cube_on_any_face_is_upright_other_objects_only_on_their_base():
+    assert rests_upright(10.0) and not rests_upright(90.0) and not rests_upright(180.0)
+    for tilt in (0.0, 20.0, 89.0, 115.0, 178.0):
+        assert rests_upright(tilt, face_symmetric=True), tilt
+    for tilt in (45.0, 130.0):  # balanced on an edge
+        assert not rests_upright(tilt, face_symmetric=True), tilt
+    assert rests_upright(75.0, symmetric_up=True)
 
 
 def test_clean_episode_succeeds_with_instruction_and_outcome(panda_clean):
@@ -32,7 +42,7 @@ def test_each_failure_mode_fails(tiny_config, mode):
         assert out["lifted"] and out["dropped"]
     if mode == "knocked_over":
         assert not out["lifted"]
-        assert not out["upright"]
+        assert out["tilt_deg"] > UPRIGHT_TOLERANCE_DEG  # tipped (a cube may come to rest on another face)
 
 
 def test_failure_rate_draws_failures_and_one_draws_only_failures(tiny_config):

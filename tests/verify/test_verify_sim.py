@@ -70,3 +70,30 @@ def test_rejudging_saved_videos_replays_the_same_loop(config, tmp_path):
     strict = rejudge_saved(res, config, ColorTrackJudge(tracker="color", inside_fraction=1.01), progress=False)
     assert not any(r["simulator"]["accepted"] for r in strict["candidates"])
     assert strict["summary"]["simulator"]["acted_fraction"] == 0.0
+
+
+@pytest.mark.slow
+def test_several_models_verify_the_same_candidates_and_a_silhouette_model_gets_each_plans_silhouette(config):
+    from contactflow.model.predictor import WorldModel
+    from contactflow.model.processor_contactflow import ContactFlowProcessor, ProcessorConfig
+    from contactflow.model.world_model import ContactFlowWorldModel
+
+    def wm(source, seed):
+        proc = ContactFlowProcessor(ProcessorConfig(height=48, width=48, num_frames=17, fps=config.fps,
+                                                    control_source=source))
+        return WorldModel(ContactFlowWorldModel.from_preset("tiny", seed=seed), proc, source)
+
+    cf, sil = wm("contact_flow", 0), wm("robot_silhouette", 1)
+    seen = []
+    imagine = sil.model.imagine
+    sil.model.imagine = lambda first, control, **kw: seen.append(np.asarray(control)) or imagine(first, control, **kw)
+    res = measure_verifier({"cf": cf, "sil": sil}, config, [3], num_candidates=3, steps=1, oracle_anticipation=False,
+                           progress=False)
+    a, b = res["cf"], res["sil"]
+    assert (a["control_source"], b["control_source"]) == ("contact_flow", "robot_silhouette")
+    for ra, rb in zip(a["candidates"], b["candidates"]):  # same candidates, order, executions and bound
+        assert (ra["kind"], ra["real_success"], ra["simulator"]) == (rb["kind"], rb["real_success"], rb["simulator"])
+    control = seen[0]  # (K, T, 7, H, W): the silhouette alone, in channel w
+    assert control.shape == (3, 17, 7, 48, 48)
+    assert not control[:, :, :6].any() and set(np.unique(control[:, :, 6])) == {0.0, 1.0}
+    assert not np.array_equal(control[0], control[1])  # each candidate its own plan's silhouette

@@ -9,6 +9,7 @@ from contactflow.core.camera import check_same_camera
 from contactflow.core.errors import FileFormatError, ValidationError
 
 MAX_SEED = 2**32
+STEPS_HELP = "sampling steps (default: the model's own, from its manifest; the demo models' is in their model card)"
 
 
 def int_in(flag: str, value, lo: int, hi: int | None = None, allow_none: bool = False):

@@ -74,13 +74,16 @@ def register(subparsers) -> None:
     k.add_argument("--dest", required=True)
     k.add_argument("--vae-from", help="checkpoint whose (decoder-fine-tuned) VAE replaces the model's")
     k.add_argument("--file", action="append", default=[], help="extra file copied next to the model")
+    k.add_argument("--steps", type=int, default=None,
+                   help="the model's default sampling steps (manifest sampling.steps; default: keep the trained "
+                        "model's, else 30): what it was evaluated with")
     k.set_defaults(func=run_package)
 
     e = sub.add_parser("evaluate", help="score models on held-out episodes against the baselines")
     e.add_argument("--model", action="append", required=True, metavar="NAME=DIR")
     e.add_argument("--heldout", required=True)
     e.add_argument("--out", required=True, help="results directory (results.json, results.md, strips)")
-    e.add_argument("--steps", type=int, default=20)
+    e.add_argument("--steps", type=int, default=None, help=C.STEPS_HELP)
     e.add_argument("--guidance", type=float, default=1.0, help="classifier-free guidance on the control")
     e.add_argument("--start", type=int, default=12)
     e.add_argument("--decode", action="append", default=None, choices=DECODE_MODES)
@@ -97,7 +100,7 @@ def register(subparsers) -> None:
                    help="held-out LeRobot dataset per embodiment, e.g. panda=sim_heldout_panda")
     c.add_argument("--out", required=True, help="results directory (results.json, results.md, strips)")
     c.add_argument("--size", type=int, default=64, help="clip height = width (pixels)")
-    c.add_argument("--steps", type=int, default=10)
+    c.add_argument("--steps", type=int, default=None, help=C.STEPS_HELP)
     c.add_argument("--clips", type=int, default=None, help="at most this many clips per embodiment")
     c.add_argument("--batch", type=int, default=8, help="clips imagined per batched call")
     c.add_argument("--threads", type=int, default=1, help="torch CPU threads")
@@ -143,12 +146,14 @@ def run_vae(args) -> int:
 
 
 def run_package(args) -> int:
-    print(package_model(args.final, args.dest, args.vae_from, tuple(args.file)))
+    C.int_in("--steps", args.steps, 1, 10_000, allow_none=True)
+    sampling = None if args.steps is None else {"steps": args.steps}
+    print(package_model(args.final, args.dest, args.vae_from, tuple(args.file), sampling=sampling))
     return 0
 
 
 def run_evaluate(args) -> int:
-    C.int_in("--steps", args.steps, 1, 10_000)
+    C.int_in("--steps", args.steps, 1, 10_000, allow_none=True)
     C.finite("--guidance", args.guidance, 0.0, 100.0)
     C.int_in("--start", args.start, 0)
     C.int_in("--strips", args.strips, 0, 1000)
@@ -164,7 +169,7 @@ def run_evaluate(args) -> int:
 
 
 def run_evaluate_carry(args) -> int:
-    C.int_in("--steps", args.steps, 1, 10_000)
+    C.int_in("--steps", args.steps, 1, 10_000, allow_none=True)
     C.int_in("--size", args.size, 16, 1024)
     C.int_in("--batch", args.batch, 1, 1024)
     torch.set_num_threads(args.threads)
@@ -184,12 +189,18 @@ def run_evaluate_carry(args) -> int:
         r["settings"].update(heldout=path, size=args.size, models={k: str(v) for k, v in
                                                                   (s.split("=", 1) for s in args.model)})
         results[label] = r
-        md.append(f"### {label} ({len(clips)} held-out clips, {args.size}x{args.size}, {args.steps} steps)\n\n"
+        steps = _steps_label(models, args.steps)
+        md.append(f"### {label} ({len(clips)} held-out clips, {args.size}x{args.size}, {steps})\n\n"
                   + carry_table(r) + "\n")
         atomic_write_json(out / "results.json", json_ready(results))
         (out / "results.md").write_text("\n".join(md))
         print(md[-1], flush=True)
     return 0
+
+
+def _steps_label(models: dict, steps: int | None) -> str:
+    used = sorted({m.resolve_steps(steps) for m in models.values()})
+    return ", ".join(str(u) for u in used) + (" step" if used == [1] else " steps")
 
 
 def _load_models(specs: list[str]) -> tuple[dict, dict]:

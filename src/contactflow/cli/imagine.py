@@ -55,7 +55,7 @@ def register(subparsers) -> None:
     p.add_argument("--flow", help=".cflow.safetensors contact flow (default: the episode's contact_patch)")
     p.add_argument("--frames", type=int, help="clip length 4k+1 (default: the model preset's)")
     p.add_argument("--prompt", default=None)
-    p.add_argument("--steps", type=int, default=30)
+    p.add_argument("--steps", type=int, default=None, help=C.STEPS_HELP)
     p.add_argument("--guidance", type=float, default=1.0, help="classifier-free guidance on the control")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--splat-radius", type=int, default=0)
@@ -70,7 +70,7 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    C.int_in("--steps", args.steps, 1, 10_000)
+    C.int_in("--steps", args.steps, 1, 10_000, allow_none=True)
     C.finite("--guidance", args.guidance, 0.0, 100.0)
     C.seed("--seed", args.seed)
     C.int_in("--splat-radius", args.splat_radius, 0, 64)
@@ -139,7 +139,8 @@ def run(args) -> int:
     tiles, labels = [video, overlay(video, flow, mode="flow", camera=cam)], ["imagined", "imagined + contact flow"]
     summary = {"imagined": str(out / "imagined.mp4"), "side_by_side": str(out / "side_by_side.mp4"),
                "frames": int(video.shape[0]), "height": H, "width": W, "fps": fps, "frame_stride": stride,
-               "model": args.model, "preset": wm.preset.name, "steps": args.steps, "guidance": args.guidance,
+               "model": args.model, "preset": wm.preset.name, "steps": wm.model.resolve_steps(args.steps),
+               "guidance": args.guidance,
                "seed": args.seed, "decode": args.decode, "source_size": [int(first_src.shape[1]),
                                                                           int(first_src.shape[0])],
                "out_of_distribution": notes}

@@ -15,6 +15,7 @@ from dataclasses import replace
 from contactflow.cli import _checks as C
 from contactflow.cli.verbs import VERBS
 from contactflow.core.atomic import atomic_write_json
+from contactflow.core.errors import ValidationError
 from contactflow.demo.config import HELDOUT_SEED_BASE
 from contactflow.demo.scenes import DEMO_FRAMING, FRAMINGS, demo_sim_config
 from contactflow.model.configuration_contactflow import DECODE_MODES
@@ -26,10 +27,12 @@ from contactflow.verify.sim import measure_verifier, rejudge_saved
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("verify", help=VERBS["verify"], description=__doc__)
-    p.add_argument("--model", default="demo_contactflow",
+    p.add_argument("--model", default=["demo_contactflow"], nargs="+",
                    help="world model: a committed demo model name (default demo_contactflow), a checkpoint folder, a "
                         "Hugging Face id in the local cache, or 'simulator' (only the simulator as a perfect world "
-                        "model: the upper bound)")
+                        "model: the upper bound). Several models (NAME or LABEL=NAME) verify the same scenes, "
+                        "candidates and executions (simulated once); a robot-silhouette model gets each plan's "
+                        "silhouette by kinematic replay")
     p.add_argument("--scenes", type=int, default=3, help="held-out simulated scenes per embodiment (default 3)")
     p.add_argument("--seed", type=int, default=0, help="first scene seed offset")
     p.add_argument("--embodiment", default="panda", nargs="+", help="one or more embodiments (panda kuka_wsg50)")
@@ -39,7 +42,7 @@ def register(subparsers) -> None:
                    help="K candidates per scene: the 4 strategies, then perturbed clean plans (default 6)")
     p.add_argument("--rounds", type=int, default=1, help="proposal rounds before giving up without acting")
     p.add_argument("--threshold", type=float, default=0.5, help="minimum judge confidence to accept (default 0.5)")
-    p.add_argument("--steps", type=int, default=20, help="world-model sampling steps")
+    p.add_argument("--steps", type=int, default=None, help=C.STEPS_HELP)
     p.add_argument("--decode", default="direct", choices=DECODE_MODES, help="how imagined latents become frames")
     p.add_argument("--guidance", type=float, default=1.0, help="classifier-free guidance on the control")
     p.add_argument("--judge", default="color", choices=("color", "openai", "gemini"),
@@ -59,7 +62,8 @@ def register(subparsers) -> None:
     p.add_argument("--save", default=None, help="save per candidate the imagined video, judge masks, verdict here")
     p.add_argument("--time-limit", type=float, default=None, help="stop starting new scenes after this many seconds")
     p.add_argument("--checkpoint", default=None,
-                   help="write the records so far here after every scene (one file per embodiment: NAME.EMB.json)")
+                   help="write the records so far here after every scene (one file per embodiment: NAME.EMB.json; with "
+                        "several models NAME.EMB.MODEL.json)")
     p.add_argument("--rejudge", default=None, nargs="+",
                    help="re-judge saved runs (their --out or --checkpoint JSON, run with --save) with --judge instead "
                         "of simulating and imagining again")
@@ -93,14 +97,21 @@ def _fmt(ci: dict | None) -> str:
 
 def run(args) -> int:
     C.int_in("--scenes", args.scenes, 1, 10_000)
-    C.int_in("--steps", args.steps, 1, 10_000)
+    C.int_in("--steps", args.steps, 1, 10_000, allow_none=True)
     C.seed("--seed", args.seed)
     if args.rejudge:
         return _rejudge(args)
-    model = None
-    model_name = args.model
-    if args.model != "simulator":
-        model = load_world_model(args.model)
+    specs = args.model if isinstance(args.model, list) else [args.model]
+    labels = [sp.split("=", 1)[0] if "=" in sp else sp for sp in specs]
+    if len(set(labels)) != len(labels):
+        raise ValidationError("--model", "distinct model labels (use LABEL=NAME)", " ".join(specs))
+    if len(specs) > 1 and "simulator" in specs:
+        raise ValidationError("--model", "learned models (the simulator bound is measured with each anyway)",
+                              " ".join(specs))
+    model, model_name = None, labels[0]
+    if specs != ["simulator"]:
+        loaded = {lab: load_world_model(sp.split("=", 1)[1] if "=" in sp else sp) for lab, sp in zip(labels, specs)}
+        model = loaded if len(specs) > 1 else loaded[labels[0]]
     judge = make_judge(args)
     embodiments = args.embodiment if isinstance(args.embodiment, list) else [args.embodiment]
     seeds = [HELDOUT_SEED_BASE + 500_000 + args.seed + i for i in range(args.scenes)]
@@ -112,8 +123,24 @@ def run(args) -> int:
             threshold=args.threshold, decode=args.decode, guidance=args.guidance,
             simulator_bound=not args.no_simulator_bound or model is None,
             oracle_anticipation=not args.no_oracle_anticipation, save_dir=args.save, progress=not args.no_progress,
-            time_limit_s=args.time_limit, checkpoint=None if not args.checkpoint else f"{args.checkpoint}.{emb}.json")
-        results[emb]["model_name"] = model_name
+            time_limit_s=args.time_limit, checkpoint=None if not args.checkpoint else (
+                f"{args.checkpoint}.{emb}" if isinstance(model, dict) else f"{args.checkpoint}.{emb}.json"))
+        if isinstance(model, dict):
+            for lab in labels:
+                results[emb][lab]["model_name"] = lab
+        else:
+            results[emb]["model_name"] = model_name
+    if isinstance(model, dict):  # one result per model, each in the single-model layout
+        outs = {lab: {"command": "contactflow verify", "model": lab, "seeds": [seeds[0], seeds[-1]],
+                      "embodiments": {emb: results[emb][lab] for emb in results}} for lab in labels}
+        if args.out:
+            atomic_write_json(args.out, {"command": "contactflow verify", "models": labels, "runs": outs})
+        if args.json:
+            print(json.dumps({"models": labels, "runs": outs}, indent=2))
+        else:
+            for lab in labels:
+                _print(outs[lab]["embodiments"], lab, args.policy_eval, args.markdown)
+        return 0
     out = {"command": "contactflow verify", "model": model_name, "seeds": [seeds[0], seeds[-1]], "embodiments": results}
     return _emit(args, out)
 

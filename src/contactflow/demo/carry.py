@@ -112,7 +112,7 @@ def score_clip(pred: np.ndarray, clip: dict) -> tuple[dict, object]:
     return row, ts
 
 
-def evaluate_carry(models: dict, clips: list[dict], control_sources: dict | None = None, steps: int = 10,
+def evaluate_carry(models: dict, clips: list[dict], control_sources: dict | None = None, steps: int | None = None,
                    seed: int = 0, batch: int = 8, vae_reference: bool = True, progress: bool = True) -> dict:
     """Score models (name -> ContactFlowWorldModel) on prepared clips (:func:`carry_clips`).
 
@@ -157,7 +157,8 @@ def evaluate_carry(models: dict, clips: list[dict], control_sources: dict | None
             s["per_clip"][k] = bootstrap_ci([r[name][k] for r in per_clip]).to_dict()
         summary[name] = s
     return {"summary": summary, "per_clip": per_clip, "videos": preds,
-            "settings": {"steps": steps, "seed": seed, "clips": len(clips), "decode": "direct",
+            "settings": {"steps": {name: m.resolve_steps(steps) for name, m in models.items()}, "seed": seed,
+                         "clips": len(clips), "decode": "direct",
                          "contact_flow": "simulator ground truth (contact_patch)"}}
 
 

@@ -24,7 +24,8 @@ class DemoConfig:
         embodiments: embodiments simulated; the first is the one the demo models were trained on.
         extraction_size: (width, height) of the episodes contact flow is extracted from (the
             world model runs at its own, smaller resolution on the same scenes).
-        imagine_steps: sampling steps of the world model (default 8 quick, 20 full).
+        imagine_steps: sampling steps of the world models (default None: each model's own,
+            ``ContactFlowWorldModel.default_steps``, from its manifest).
         videos: clips per embodiment shown as side-by-side videos in the report.
         progress: show progress bars.
         models_dir: folder holding the demo checkpoints (default: the committed ones in
@@ -53,8 +54,6 @@ class DemoConfig:
         self.out = Path(self.out)
         if self.episodes_per_embodiment is None:
             self.episodes_per_embodiment = 2 if self.quick else 10
-        if self.imagine_steps is None:
-            self.imagine_steps = 8 if self.quick else 20
         if self.episodes_per_embodiment < 1:
             raise ValidationError("episodes_per_embodiment", "at least 1", repr(self.episodes_per_embodiment))
         if not self.decodes or any(d not in DECODE_MODES for d in self.decodes):

@@ -29,7 +29,7 @@ CLIP_KEYS = ("psnr_masked", "ssim_masked", "object_found", "centroid_error_px", 
 """Per-clip scores of every row; higher is better except ``centroid_error_px``."""
 
 
-def evaluate_demo(models: dict, heldout: str | Path, start: int = 12, num_frames: int = 17, steps: int = 20,
+def evaluate_demo(models: dict, heldout: str | Path, start: int = 12, num_frames: int = 17, steps: int | None = None,
                   seed: int = 0, guidance: float = 1.0, progress: bool = True, keep_videos: int = 0,
                   decodes: tuple[str, ...] = ("direct",), control_sources: dict | None = None,
                   flow_dir: str | Path | None = None, vae_reference: bool = False) -> dict:
@@ -124,7 +124,9 @@ def evaluate_demo(models: dict, heldout: str | Path, start: int = 12, num_frames
                                  if np.isfinite(v).sum() >= 2}
         summary[name]["clips"] = len(per_clip)
     return {"per_model": summary, "per_clip": per_clip, "videos": videos, "skipped": skipped,
-            "settings": {"start": start, "num_frames": num_frames, "steps": steps, "seed": seed, "guidance": guidance,
+            "settings": {"start": start, "num_frames": num_frames,
+                         "steps": {name: m.resolve_steps(steps) for name, m in models.items()}, "seed": seed,
+                         "guidance": guidance,
                          "heldout": str(heldout), "contact_flow": "ground truth" if flow_dir is None
                          else f"extracted ({flow_dir})"}}
 

@@ -41,6 +41,11 @@ MARKER = ".contactflow-demo"
 MODELS_DIR = Path(__file__).resolve().parent.parent / "assets" / "models"
 
 
+
+def _steps_text(models: dict, steps: int | None) -> str:
+    used = sorted({m.resolve_steps(steps) for m in models.values()})
+    return ", ".join(str(u) for u in used) + (" sampling step" if used == [1] else " sampling steps")
+
 def _prepare_out(out: Path) -> None:
     """Create ``out``; refuse a non-empty folder that a previous demo did not write."""
     if out.exists() and any(out.iterdir()) and not (out / MARKER).exists():
@@ -183,7 +188,7 @@ def run_demo(config: DemoConfig, extra_sections: Callable[[Path], tuple[list[str
     tables = [extraction_table(extraction),
               rollout_table(f"Rollouts on held-out {train_emb} scenes (the training embodiment)", rollouts[train_emb],
                             f"frames {window['start'] + 1}..{window['start'] + window['num_frames'] - 1} of each clip, "
-                            f"{config.imagine_steps} sampling steps, imagined from the extracted contact flow; "
+                            f"{_steps_text(models, config.imagine_steps)}, imagined from the extracted contact flow; "
                             "metrics outside the robot mask.")]
     for emb in config.embodiments[1:]:
         tables.append(rollout_table(f"Embodiment transfer: models trained on {train_emb} only, evaluated on {emb}",
@@ -193,7 +198,8 @@ def run_demo(config: DemoConfig, extra_sections: Callable[[Path], tuple[list[str
     report = {
         "settings": {"quick": config.quick, "seed": config.seed, "episodes_per_embodiment":
                      config.episodes_per_embodiment, "embodiments": list(config.embodiments),
-                     "imagine_steps": config.imagine_steps, "decodes": list(config.decodes),
+                     "imagine_steps": {n: m.resolve_steps(config.imagine_steps) for n, m in models.items()},
+                     "decodes": list(config.decodes),
                      "model_resolution": [preset.width, preset.height],
                      "extraction_resolution": list(config.extraction_size), "window": window,
                      "seeds": [config.heldout_seed(i) for i in range(config.episodes_per_embodiment)]},

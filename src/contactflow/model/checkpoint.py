@@ -35,7 +35,7 @@ def checkpoint_control_source(path: Path) -> str:
 
 
 def package_model(final_dir: str | Path, dest: str | Path, vae_from: str | Path | None = None,
-                  files: tuple = (), half: bool = True) -> Path:
+                  files: tuple = (), half: bool = True, sampling: dict | None = None) -> Path:
     """Copy a trained model into a small committable directory.
 
     Args:
@@ -45,6 +45,8 @@ def package_model(final_dir: str | Path, dest: str | Path, vae_from: str | Path 
             encoder, hence the latents the model was trained on, is the same).
         files: extra files copied next to the model (training log, config, command).
         half: store transformer, branch and text encoder in float16 (loaded back as float32).
+        sampling: the manifest's ``sampling`` (``{"steps": N}``: the model's default sampler
+            steps, ``ContactFlowWorldModel.default_steps``); None keeps the trained model's.
     """
 
     model = ContactFlowWorldModel.from_pretrained(final_dir)
@@ -62,9 +64,11 @@ def package_model(final_dir: str | Path, dest: str | Path, vae_from: str | Path 
     if dest.exists():
         shutil.rmtree(dest)
     meta = json.loads((Path(final_dir) / "contactflow.json").read_text())
-    extra = {k: v for k, v in meta.items() if k not in ("format_version", "preset", "components")}
+    extra = {k: v for k, v in meta.items() if k not in ("format_version", "preset", "components", "sampling")}
     extra["packaged"] = {"from": str(final_dir), "vae_from": None if vae_from is None else str(vae_from),
                          "stored_dtype": "float16" if half else "float32"}
+    if sampling is not None:
+        model.sampling = dict(sampling)
     model.save_pretrained(dest, extra=extra)
     for f in files:
         shutil.copy(f, dest / Path(f).name)

@@ -33,6 +33,7 @@ DECODE_MODES = ("direct", "first_frame_residual", "first_frame_composite")
 
 VARIANTS = ("controlnet", "vace")
 CONDITIONINGS = ("ti2v", "i2v", "vace")
+PREDICTIONS = ("velocity", "sample")
 
 
 @dataclass(frozen=True)
@@ -87,6 +88,17 @@ class ModelPreset:
             (Wan's rule: 5.0 at 720p, 3.0 at 480p; the presets run 480x832, so 3.0). A folder's
             ``scheduler/`` is loaded as the class it names, with its own ``flow_shift``
             (``building.load_scheduler``).
+        prediction: what the network's output means: ``"velocity"`` (Wan's ``v = eps - z``, every
+            released Wan checkpoint) or ``"sample"`` (the clean latents ``z``; the velocity the
+            sampler and the loss use is ``(x_s - z_hat) / max(s, 0.05)``,
+            ``flow_matching.velocity_from_sample``). A network whose tokens are as wide as its
+            hidden size cannot pass the noise through and so leaks it into the clean estimate as
+            speckle; predicting the sample does not need to (Li & He 2025, "Back to Basics: Let
+            Denoising Generative Models Denoise"). For models trained from scratch.
+        residual_latents: the model generates ``z_t - z_0`` (latent frame t minus the first
+            frame's latent) instead of ``z_t``, so a static background is exactly 0. Exact for
+            the demo's block codec (a static cell codes identically in every latent frame); with a
+            causal Wan VAE frame 0 codes differently, so it is only a change of origin there.
     """
 
     name: str
@@ -107,10 +119,14 @@ class ModelPreset:
     fps: float = 8.0
     max_text_len: int = 16
     flow_shift: float = 3.0
+    prediction: str = "velocity"
+    residual_latents: bool = False
 
     # named instances, filled below
     tiny: ClassVar[ModelPreset]
     tiny_pca: ClassVar[ModelPreset]
+    tiny_pca_sample: ClassVar[ModelPreset]
+    tiny_pca_sample_residual: ClassVar[ModelPreset]
     tiny_i2v: ClassVar[ModelPreset]
     tiny_vace: ClassVar[ModelPreset]
     wan22_ti2v_5b: ClassVar[ModelPreset]
@@ -130,6 +146,8 @@ class ModelPreset:
         if (self.variant == "vace") != (self.conditioning == "vace"):
             raise ValidationError("preset.conditioning", "'vace' exactly when variant is 'vace'",
                                   f"variant={self.variant!r}, conditioning={self.conditioning!r}")
+        if self.prediction not in PREDICTIONS:
+            raise ValidationError("preset.prediction", " or ".join(repr(p) for p in PREDICTIONS), repr(self.prediction))
         if self.two_experts and self.boundary_ratio is None:
             raise ValidationError("preset.boundary_ratio", "a ratio in (0, 1) for two experts", "None")
         n = self.transformer.get("num_layers", 40)
@@ -240,6 +258,10 @@ ModelPreset.tiny_pca = ModelPreset.tiny.replace(
     vae=dict(kind="block_pca", scale_factor_spatial=4, scale_factor_temporal=4, in_channels=3, z_dim=32,
              latents_mean=[0.0] * 32, latents_std=[1.0] * 32),
 )
+# the same network generating clean latents relative to the first frame's (demo models v3, docs/model.md)
+ModelPreset.tiny_pca_sample = ModelPreset.tiny_pca.replace(name="tiny_pca_sample", prediction="sample")
+ModelPreset.tiny_pca_sample_residual = ModelPreset.tiny_pca.replace(
+    name="tiny_pca_sample_residual", prediction="sample", residual_latents=True)
 ModelPreset.tiny_i2v = ModelPreset.tiny.replace(
     name="tiny_i2v", conditioning="i2v", transformer=dict(_TINY_TRANSFORMER, in_channels=36),
     two_experts=True, boundary_ratio=0.9,
@@ -303,7 +325,8 @@ ModelPreset.wan21_vace_14b = ModelPreset(
 )
 
 PRESETS: dict[str, ModelPreset] = {p.name: p for p in (
-    ModelPreset.tiny, ModelPreset.tiny_pca, ModelPreset.tiny_i2v, ModelPreset.tiny_vace,
+    ModelPreset.tiny, ModelPreset.tiny_pca, ModelPreset.tiny_pca_sample, ModelPreset.tiny_pca_sample_residual,
+    ModelPreset.tiny_i2v, ModelPreset.tiny_vace,
     ModelPreset.wan22_ti2v_5b, ModelPreset.wan22_i2v_a14b, ModelPreset.wan21_vace_14b)}
 
 

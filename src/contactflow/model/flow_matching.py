@@ -52,6 +52,18 @@ def velocity_target(z: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
     return noise - z
 
 
+SAMPLE_PREDICTION_MIN_SIGMA = 0.05
+"""Noise level below which a sample prediction's velocity is divided by this instead (``s -> 0``)."""
+
+
+def velocity_from_sample(noisy: torch.Tensor, sample: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
+    """The velocity implied by a clean-sample estimate: ``x_s - z = s (eps - z)``, so
+    ``v = (x_s - z_hat) / s`` (``s`` clamped to :data:`SAMPLE_PREDICTION_MIN_SIGMA`, so the v-loss
+    of a sample prediction stays finite as ``s -> 0``: the x-prediction, v-loss scheme)."""
+    s = s.view(-1, *([1] * (noisy.ndim - 1))).to(noisy.dtype).clamp(min=SAMPLE_PREDICTION_MIN_SIGMA)
+    return (noisy - sample) / s
+
+
 def timesteps_of(s: torch.Tensor) -> torch.Tensor:
     """Network timestep ``s * 1000``."""
     return s * NUM_TRAIN_TIMESTEPS

@@ -32,7 +32,7 @@ class ImagineSettings:
     """Sampling settings of :meth:`WorldModel.imagine`.
 
     Attributes:
-        steps: sampler steps.
+        steps: sampler steps (None: the model's own, ``ContactFlowWorldModel.default_steps``).
         guidance: classifier-free guidance on the control (1 = none, one pass per step).
         seed: noise seed (same seed, same clip).
         prompt: text prompt ("" when None).
@@ -40,7 +40,7 @@ class ImagineSettings:
         control_scale: scale of the contact-flow branch (0 = unconditioned).
     """
 
-    steps: int = 30
+    steps: int | None = None
     guidance: float = 1.0
     seed: int = 0
     prompt: str | None = None

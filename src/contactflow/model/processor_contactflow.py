@@ -252,7 +252,8 @@ class ContactFlowProcessor:
 
     # ------------------------------------------------------------------ inference inputs
     def prepare(self, first_frame: np.ndarray, flows: list[ContactFlow], camera: Camera | None = None,
-                embodiment: str | None = None, warn: bool = True) -> ModelInputs:
+                embodiment: str | None = None, warn: bool = True,
+                agent_masks: list[np.ndarray] | None = None) -> ModelInputs:
         """Model inputs for one scene and K candidate flows.
 
         Args:
@@ -261,6 +262,8 @@ class ContactFlowProcessor:
             camera: the camera the flows are seen through (None: each flow's own camera).
             embodiment: the actor, for the out-of-distribution warning.
             warn: emit :class:`OutOfDistributionWarning` for inputs unlike the training inputs.
+            agent_masks: for a ``robot_silhouette`` model, K (T, H_src, W_src) bool actor masks
+                (e.g. the planned silhouette, ``sim.runner.planned_agent_masks``), one per flow.
         """
         first = np.asarray(first_frame)
         if first.ndim != 3 or first.shape[2] != 3 or first.dtype != np.uint8:
@@ -282,7 +285,14 @@ class ContactFlowProcessor:
                 warnings.warn(reason, OutOfDistributionWarning, stacklevel=3)
         plan = self.plan(src_w, src_h)
         model_cam = plan.camera(cam)
-        control = np.stack([self.control(f, model_cam) for f in flows])
+        if self.config.control_source == "robot_silhouette":
+            if agent_masks is None or len(agent_masks) != len(flows):
+                raise ValidationError("agent_masks", f"{len(flows)} actor masks (the model's control is the "
+                                      "robot silhouette)", "none" if agent_masks is None else str(len(agent_masks)))
+            masks = [np.stack([plan.mask(m) for m in np.asarray(a, bool)]) for a in agent_masks]
+            control = np.stack([self.control(f, model_cam, m) for f, m in zip(flows, masks)])
+        else:
+            control = np.stack([self.control(f, model_cam) for f in flows])
         return ModelInputs(plan.rgb(first), control, model_cam, plan)
 
     # ------------------------------------------------------------------ training windows

@@ -88,5 +88,4 @@ def sample_latents(model, first_frame: np.ndarray, control: torch.Tensor, prompt
             v_u = model.velocity(x, sigma, cond, text, torch.zeros_like(control), control_scale)
             v = v_u + guidance * (v - v_u)
         x = model.scheduler.step(v, t, x, return_dict=False)[0]
-    x[:, :, :1] = cond["z0"].to(x)
-    return x
+    return model.from_model_space(x, cond["z0"])

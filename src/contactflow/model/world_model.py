@@ -46,6 +46,8 @@ from contactflow.model.vace import ContactFlowVACEAdapter, vace_context
 
 FORMAT_VERSION = 1
 MANIFEST = "contactflow.json"
+DEFAULT_SAMPLING_STEPS = 30
+"""Sampler steps of :meth:`ContactFlowWorldModel.imagine` for a model whose manifest names none."""
 
 
 class ContactFlowWorldModel:
@@ -76,6 +78,7 @@ class ContactFlowWorldModel:
             raise ValidationError("transformer_2", f"a low-noise expert and its branch for preset {preset.name}",
                                   "None")
         self._null_text: torch.Tensor | None = None
+        self.sampling: dict = {}  # the manifest's "sampling" (``steps``: see default_steps)
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -137,7 +140,9 @@ class ContactFlowWorldModel:
                 raise MissingWeightsError(saved.hf_repo or saved.name, saved.default_weights_dir(),
                                           f"https://huggingface.co/{saved.hf_repo}",
                                           hint=f"{path} holds only the branch; pass base=<Wan directory>")
-            return cls._load(saved, backbone_dir, path, device, dtype)
+            model = cls._load(saved, backbone_dir, path, device, dtype)
+            model.sampling = dict(meta.get("sampling") or {})
+            return model
         if preset is None:
             raise MissingWeightsError("contactflow world model", manifest, "`contactflow train` output or a "
                                       "Wan diffusers directory with preset=...")
@@ -267,7 +272,8 @@ class ContactFlowWorldModel:
         if getattr(self.transformer, "peft_config", None):
             self.save_lora(path / "lora")
         meta = {"format_version": FORMAT_VERSION, "preset": self.preset.to_dict(),
-                "components": sorted(k for k, v in parts.items() if v is not None), **(extra or {})}
+                "components": sorted(k for k, v in parts.items() if v is not None),
+                **({"sampling": self.sampling} if self.sampling else {}), **(extra or {})}
         (path / MANIFEST).write_text(json.dumps(meta, indent=2))
         return path
 
@@ -391,8 +397,27 @@ class ContactFlowWorldModel:
             idx = pick.nonzero().squeeze(1)
             sub = {k: v[idx] for k, v in cond.items()}
             v = self._expert_velocity(transformer, branch, noisy[idx], sigma[idx], sub, text[idx], control[idx],
-                                      control_scale)
-            out[idx] = v.float()
+                                      control_scale).float()
+            if self.preset.prediction == "sample":
+                v = fm.velocity_from_sample(noisy[idx].float(), v, sigma[idx])
+            out[idx] = v
+        return out
+
+    def to_model_space(self, latents: torch.Tensor, z0: torch.Tensor) -> torch.Tensor:
+        """Normalized latents -> what the network generates (``z_t - z_0`` for frames t >= 1 with
+        ``preset.residual_latents``; frame 0 stays ``z_0``)."""
+        if not self.preset.residual_latents:
+            return latents
+        out = latents.clone()
+        out[:, :, 1:] -= z0.to(latents)
+        return out
+
+    def from_model_space(self, x: torch.Tensor, z0: torch.Tensor) -> torch.Tensor:
+        """Inverse of :meth:`to_model_space`; latent frame 0 becomes ``z0``."""
+        out = x.clone()
+        if self.preset.residual_latents:
+            out[:, :, 1:] += z0.to(x)
+        out[:, :, :1] = z0.to(x)
         return out
 
     def _expert_velocity(self, transformer, branch, noisy, sigma, cond, text, control, control_scale):
@@ -448,6 +473,7 @@ class ContactFlowWorldModel:
         if control.shape[-2:] != agent_mask.shape[-2:] or control.shape[2] != agent_mask.shape[1]:
             raise ValidationError("control", f"(B, 7, {agent_mask.shape[1]}, {agent_mask.shape[2]}, "
                                              f"{agent_mask.shape[3]}) matching the clip", f"{tuple(control.shape)}")
+        latents = self.to_model_space(latents, cond["z0"])
         sigma = fm.sample_sigmas(B, sigma_shift, sigma_distribution, device=latents.device)
         noise = torch.randn_like(latents)
         noisy = fm.add_noise(latents, noise, sigma)
@@ -467,8 +493,17 @@ class ContactFlowWorldModel:
             self._null_text = self.encode_prompt([""])
         return self._null_text.expand(batch, -1, -1)
 
+    @property
+    def default_steps(self) -> int:
+        """Sampler steps when ``imagine`` is given none: the manifest's ``sampling.steps`` (set
+        when the model is packaged: what it was evaluated with), else :data:`DEFAULT_SAMPLING_STEPS`."""
+        return int(self.sampling.get("steps", DEFAULT_SAMPLING_STEPS))
+
+    def resolve_steps(self, steps: int | None) -> int:
+        return self.default_steps if steps is None else int(steps)
+
     @torch.no_grad()
-    def imagine(self, first_frame, contact_flow, prompt: str | None = None, steps: int = 30,
+    def imagine(self, first_frame, contact_flow, prompt: str | None = None, steps: int | None = None,
                 guidance: float = 1.0, seed: int = 0, splat_radius: int = 0, camera=None,
                 control_scale: float = 1.0, return_latents: bool = False, decode: str = "direct"):
         """Imagine the clip that follows ``first_frame`` under ``contact_flow``.
@@ -480,7 +515,10 @@ class ContactFlowWorldModel:
                 list of K ContactFlows (K candidates for one scene), or a control video as an array
                 (T, 7, H, W) / (K, T, 7, H, W) float32.
             prompt: text prompt ("" when None).
-            steps: sampler steps.
+            steps: sampler steps (None: :attr:`default_steps`, the model's own). A model that
+                predicts the sample (``preset.prediction``) imagined in one step gives its estimate
+                of the clean clip's expectation given the first frame and the control (sharp
+                where the future is certain, blurred where it is not) rather than one sample.
             guidance: classifier-free guidance on the control: ``v_uncond + g (v_cond - v_uncond)``
                 with the control zeroed for ``v_uncond``; 1 = no guidance (one pass per step).
             seed: noise seed (same seed, same result).
@@ -518,7 +556,7 @@ class ContactFlowWorldModel:
         if per_candidate and len(first) != control.shape[0]:
             raise ValidationError("first_frame", f"{control.shape[0]} first frames (one per candidate)",
                                   f"{len(first)}")
-        x = sample_latents(self, first, control, prompt, steps, guidance, seed, control_scale)
+        x = sample_latents(self, first, control, prompt, self.resolve_steps(steps), guidance, seed, control_scale)
         if return_latents:
             return x
         if per_candidate:

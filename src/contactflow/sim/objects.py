@@ -30,6 +30,9 @@ class ObjectSpec:
         mesh: OBJ path relative to ``pybullet_data`` for bare meshes (the toys), else None.
         mesh_scale: scale of ``mesh`` (bare meshes only).
         symmetric_up: whether "upright" is meaningless for it (a sphere): no upright check.
+        face_symmetric: a cube: resting on any of its faces is upright (the tilt counts modulo 90
+            degrees), since a cube on its side is as placed as one on its base (and, uniformly
+            coloured, looks the same to any camera).
         rest_rpy: roll and pitch (rad) that make the model rest on a flat face (before the yaw).
     """
 
@@ -39,6 +42,7 @@ class ObjectSpec:
     mesh: str | None = None
     mesh_scale: float = 1.0
     symmetric_up: bool = False
+    face_symmetric: bool = False
     rest_rpy: tuple[float, float] = (0.0, 0.0)
 
     @property
@@ -50,7 +54,7 @@ class ObjectSpec:
 
 
 BASE_OBJECTS = {
-    "cube_small": ObjectSpec("cube_small", "cube", urdf="cube_small.urdf"),
+    "cube_small": ObjectSpec("cube_small", "cube", urdf="cube_small.urdf", face_symmetric=True),
     "duck": ObjectSpec("duck", "duck", urdf="duck_vhacd.urdf"),
     "lego": ObjectSpec("lego", "lego brick", urdf="lego/lego.urdf"),
     "mug": ObjectSpec("mug", "mug", urdf="objects/mug.urdf"),
@@ -58,7 +62,8 @@ BASE_OBJECTS = {
     "jenga": ObjectSpec("jenga", "jenga block", urdf="jenga/jenga.urdf"),
 }
 TOYS = {
-    f"toys/{shape}": ObjectSpec(f"toys/{shape}", f"toy {shape}", mesh=f"toys/{shape}.obj", rest_rpy=rpy)
+    f"toys/{shape}": ObjectSpec(f"toys/{shape}", f"toy {shape}", mesh=f"toys/{shape}.obj", rest_rpy=rpy,
+                                face_symmetric=shape == "cube")
     # the prism stands on a slanted face as modeled; lay it on its long parallel side
     for shape, rpy in (("cube", (0.0, 0.0)), ("cylinder", (0.0, 0.0)), ("prism", (np.pi / 2, 0.0)))
 }

@@ -144,6 +144,13 @@ class SimRobot:
         sol = np.clip(sol, self.lower, self.upper)
         return sol[[self.movable.index(j) for j in self.arm]]
 
+    def set_joints(self, joints: list[int], positions) -> None:
+        """Teleport ``joints`` to ``positions`` (no dynamics; kinematic replay)."""
+        import pybullet as p
+
+        for j, q in zip(joints, positions):
+            p.resetJointState(self.body, j, float(q), physicsClientId=self.client)
+
     def command_joints(self, arm_positions: np.ndarray):
         import pybullet as p
 

@@ -7,11 +7,12 @@ import numpy as np
 
 from contactflow.core.camera import Camera
 from contactflow.core.errors import MissingDependencyError, ValidationError
-from contactflow.data.episode import Episode
+from contactflow.data.episode import AGENT_PREFIXES, Episode
 from contactflow.sim.cameras import (
     RenderSpec,
     draw_exterior_camera,
     draw_lighting,
+    render,
     tiny_renderer_intrinsics,
     wrist_mount,
 )
@@ -102,6 +103,37 @@ def planned_trajectory(config: SimConfig, seed: int) -> dict:
             "failure_mode": failure_mode, "fps": float(config.fps)}
 
 
+def planned_agent_masks(config: SimConfig, seed: int) -> np.ndarray:
+    """(T, H, W) bool: the robot's pixels in the ``exterior`` camera when the plan of episode
+    ``seed`` (:func:`planned_trajectory`) is replayed *kinematically*: at every recording frame the
+    arm is set to the IK solution of the planned TCP pose and the fingers to the planned gripper
+    command, with no physics (the objects stay where they settled).
+
+    This is the robot silhouette a plan implies before it is executed, the control a
+    silhouette-conditioned world model gets at inference. Unlike the silhouette of the executed
+    episode it carries nothing of the outcome (the fingers close to the command, not onto the
+    object), so verifying with it is fair. Same scene, camera and draws as ``simulate_episode``.
+    """
+    cid, scene, cam_rng, task_rng, _ = _settled_scene(config, seed)
+    look_at = (scene.target.pose(cid)[:3, 3] + scene.tray_center) / 2 + [0, 0, 0.05]
+    spec = draw_exterior_camera(cam_rng, config.camera, config.width, config.height, look_at)
+    lighting = draw_lighting(cam_rng, config.appearance)
+    _, plan = _plan(scene, config, task_rng, seed)
+    robot = scene.robot
+    g = robot.spec.gripper
+    agent_ids = [i for i, label in scene.labels.items() if label.startswith(AGENT_PREFIXES)]
+    masks = []
+    for k in range(config.frame_count):
+        T_target, grip, _, _ = tcp_target(plan, k / config.fps, g.approach_axis, g.closing_axis)
+        for _ in range(3):  # IK from the current state: a few passes converge from the previous frame
+            robot.set_joints(robot.arm, robot.solve_ik(T_target))
+        robot.set_joints(robot.opening, g.positions_for_state(grip))
+        robot.set_joints([j for j, _ in robot.held], [q for _, q in robot.held])
+        _, _, raw = render(cid, spec, lighting, True)
+        masks.append(np.isin(scene.map_segmentation(raw), agent_ids))
+    return np.stack(masks)
+
+
 def simulate_episode(config: SimConfig, seed: int, episode_id: str | None = None) -> Episode:
     """Simulate one scripted pick-and-place episode.
 
@@ -174,7 +206,8 @@ def simulate_episode(config: SimConfig, seed: int, episode_id: str | None = None
     touching = contacts.touching()
     object_z = np.array([fr.T_world_object[2, 3] for fr in contacts.frames])
     held = held_frames(touching, object_z, float(T0[2, 3]))
-    outcome = evaluate_outcome(scene, up_axis_link, held, recorder.phase, scene.target.spec.symmetric_up)
+    outcome = evaluate_outcome(scene, up_axis_link, held, recorder.phase, scene.target.spec.symmetric_up,
+                               scene.target.spec.face_symmetric)
     fps = float(config.fps)
     cameras = recorder.camera_streams()
     exterior = cameras["exterior"].camera

@@ -371,8 +371,16 @@ def tcp_target(plan: Plan, t: float, approach_axis, closing_axis) -> tuple[np.nd
     return T, grip, force, phase
 
 
+def rests_upright(tilt_deg: float, symmetric_up: bool = False, face_symmetric: bool = False) -> bool:
+    """Whether an object whose start-up axis is ``tilt_deg`` off vertical counts as upright: within
+    ``UPRIGHT_TOLERANCE_DEG`` of 0 degrees, or of 0, 90 or 180 for a cube (``face_symmetric``);
+    always for a sphere (``symmetric_up``)."""
+    off = min(abs(tilt_deg - a) for a in (0.0, 90.0, 180.0)) if face_symmetric else tilt_deg
+    return bool(symmetric_up or off <= UPRIGHT_TOLERANCE_DEG)
+
+
 def evaluate_outcome(scene: Scene, up_axis_link: np.ndarray, held: np.ndarray, phases: list[str],
-                     symmetric_up: bool) -> dict:
+                     symmetric_up: bool, face_symmetric: bool = False) -> dict:
     """Success label from the final simulator state and the per-frame grasp history.
 
     Args:
@@ -381,6 +389,8 @@ def evaluate_outcome(scene: Scene, up_axis_link: np.ndarray, held: np.ndarray, p
             (see ``held_frames``).
         phases: (T,) phase name of each frame.
         symmetric_up: skip the upright check (spheres).
+        face_symmetric: a cube: upright when resting on any face (tilt within the tolerance of 0,
+            90 or 180 degrees).
 
     Returns:
         ``{"success", "in_region", "upright", "dropped", "lifted", "tilt_deg", "object_xyz"}``.
@@ -391,7 +401,7 @@ def evaluate_outcome(scene: Scene, up_axis_link: np.ndarray, held: np.ndarray, p
     in_region = bool(np.all(np.abs(rel[:2]) <= scene.tray_half_inner) and -0.02 < rel[2] < scene.tray_height + 0.05)
     up_now = T[:3, :3] @ up_axis_link
     tilt = float(np.degrees(np.arccos(np.clip(up_now[2], -1.0, 1.0))))
-    upright = bool(symmetric_up or tilt <= UPRIGHT_TOLERANCE_DEG)
+    upright = rests_upright(tilt, symmetric_up, face_symmetric)
     carrying = np.isin(np.asarray(phases), ["lift", "transit", "lower"])
     was_held = bool(np.any(held & carrying))
     # dropped: held while carrying, then lost before the release phase began

@@ -39,7 +39,8 @@ from contactflow.data.embodiments import get_embodiment
 from contactflow.extract.anticipate import anticipate_contact_flow, object_from_surface, recover_object
 from contactflow.extract.score import score_flow
 from contactflow.model.predictor import WorldModel
-from contactflow.sim.runner import planned_trajectory, simulate_episode
+from contactflow.model.processor_contactflow import silhouette_control
+from contactflow.sim.runner import planned_agent_masks, planned_trajectory, simulate_episode
 from contactflow.verify.judges import ColorTrackJudge, JudgeContext
 from contactflow.verify.loop import ExecutionResult, Observation, VerifyConfig, propose_imagine_verify_act
 from contactflow.verify.stats import bootstrap_ci, pearson, spearman
@@ -178,6 +179,26 @@ def sim_anticipator(scene: SimScene, source: str = "recovered"):
     return anticipate
 
 
+def _bare(model):
+    """The ContactFlowWorldModel of a WorldModel (or the model itself)."""
+    return model.model if isinstance(model, WorldModel) else model
+
+
+def planned_silhouettes(config):
+    """flow (``metadata["plan"]``) -> its plan's (T, H, W) robot silhouette by kinematic replay
+    (:func:`~contactflow.sim.runner.planned_agent_masks`), cached per plan."""
+    cache: dict = {}
+
+    def silhouette(flow: ContactFlow) -> np.ndarray:
+        md = flow.metadata["plan"]
+        key = candidate_key(md)
+        if key not in cache:
+            cache[key] = planned_agent_masks(plan_config(config, md), key[0])
+        return cache[key]
+
+    return silhouette
+
+
 class ModelImaginer:
     """Imagine whole plans with a world model trained on clips of ``clip_frames`` frames.
 
@@ -185,14 +206,18 @@ class ModelImaginer:
     processor cuts the first frame and camera as training did, and sets ``clip_frames``) or a bare
     ``ContactFlowWorldModel`` (frames must already be at model resolution). Clips are chained (the
     last imagined frame of each candidate starts its next clip); every clip of all K candidates is
-    ONE batched ``imagine`` call (``calls`` counts them).
+    ONE batched ``imagine`` call (``calls`` counts them). ``silhouettes`` (flow -> (T, H, W) robot
+    mask at source resolution, :func:`planned_silhouettes`) gives a silhouette-conditioned model its
+    control instead of the flow.
     """
 
-    def __init__(self, model, clip_frames: int = 17, steps: int = 20, decode: str = "direct", guidance: float = 1.0):
+    def __init__(self, model, clip_frames: int = 17, steps: int | None = None, decode: str = "direct",
+                 guidance: float = 1.0, silhouettes=None):
         if isinstance(model, WorldModel):
             clip_frames = model.num_frames
         self.model, self.clip_frames, self.steps = model, clip_frames, steps
         self.decode, self.guidance = decode, guidance
+        self.silhouettes = silhouettes
         self.calls = 0
 
     def imagine_batch(self, first_frame, flows, prompt, seed) -> list[np.ndarray]:
@@ -201,14 +226,18 @@ class ModelImaginer:
         wm = self.model if isinstance(self.model, WorldModel) else None
         bare = wm.model if wm is not None else self.model
         videos: list[list[np.ndarray]] = []
+        # a silhouette model's control: each plan's own robot silhouette (source resolution)
+        masks = [self.silhouettes(f) for f in flows] if self.silhouettes is not None else None
         for start in range(0, max(T - n, 0) + 1, n - 1):
             clips = [f.crop(start, n) for f in flows]
+            cut = None if masks is None else [m[start:start + n] for m in masks]
             if wm is not None:  # the processor cuts frame 0 and the camera as in training
-                inputs = wm.processor.prepare(np.asarray(first_frame), clips, clips[0].camera, warn=start == 0)
+                inputs = wm.processor.prepare(np.asarray(first_frame), clips, clips[0].camera, warn=start == 0,
+                                              agent_masks=cut)
                 control = inputs.control
                 firsts = inputs.first_frame if start == 0 else np.stack([v[-1] for v in videos])
             else:
-                control = clips
+                control = clips if cut is None else np.stack([silhouette_control(m) for m in cut])
                 firsts = np.asarray(first_frame) if start == 0 else np.stack([v[-1] for v in videos])
             out = bare.imagine(firsts, control, steps=self.steps, seed=seed + start, decode=self.decode,
                                guidance=self.guidance)
@@ -255,11 +284,11 @@ def _save_candidate(folder: Path, c, real_video: np.ndarray | None) -> str:
     return str(folder / "candidate.npz")
 
 
-def measure_verifier(model, config, seeds, judge=None, steps: int = 20, clip_frames: int = 17,
+def measure_verifier(model, config, seeds, judge=None, steps: int | None = None, clip_frames: int = 17,
                      num_candidates: int = 6, rounds: int = 1, threshold: float = 0.5, decode: str = "direct",
                      guidance: float = 1.0, simulator_bound: bool = True, oracle_anticipation: bool = True,
                      save_dir: str | Path | None = None, progress: bool = True, time_limit_s: float | None = None,
-                     checkpoint: str | Path | None = None) -> dict:
+                     checkpoint: str | Path | None = None, control_source: str | None = None) -> dict:
     """Run the loop on each scene with ``model`` (a WorldModel from ``load_world_model``, a
     ContactFlowWorldModel, or None / ``"simulator"`` for the simulator bound alone) and with the
     simulator as the world model, execute every candidate,
@@ -267,64 +296,104 @@ def measure_verifier(model, config, seeds, judge=None, steps: int = 20, clip_fra
     ``checkpoint``: the records so far are written there (JSON) after every scene, so a run that
     is stopped keeps its scenes (:func:`result_from_records` turns them into the same result).
 
+    ``model`` may also be a dict ``{name: model}``: every model then verifies the same scenes,
+    candidates (same order) and executions, each simulated once, and the result is
+    ``{name: result}`` (each with the same simulator bound); ``checkpoint`` gets one file per
+    model (``<checkpoint>.<name>.json``) and saved candidates a ``<name>/`` folder per model.
+
     Candidate order is shuffled per scene (seeded by the scene) and ties are broken at random;
     the learned model and the simulator bound see the same candidates in the same order.
+
+    ``control_source``: what the model is conditioned on (default: its processor's, else
+    ``"contact_flow"``): ``"contact_flow"``, the plan's anticipated contact flow; or
+    ``"robot_silhouette"``, the plan's robot silhouette rendered by kinematic replay
+    (:func:`~contactflow.sim.runner.planned_agent_masks`; nothing of the outcome is in it). With
+    several models, each model's own.
     """
 
     judge = judge or ColorTrackJudge()
-    model = None if isinstance(model, str) and model == "simulator" else model
+    multi = isinstance(model, dict)
+    if multi:
+        models = dict(model)
+    elif model is None or (isinstance(model, str) and model == "simulator"):
+        models = {}
+    else:
+        models = {"model": model}
+    sources = {}
+    for name, m in models.items():
+        src = control_source if control_source is not None and not multi else (
+            m.processor.config.control_source if isinstance(m, WorldModel) else "contact_flow")
+        if src not in ("contact_flow", "robot_silhouette"):
+            raise ValidationError("control_source", "'contact_flow' or 'robot_silhouette'", repr(src))
+        sources[name] = src
+    simulator_bound = simulator_bound or not models
     t0 = time.perf_counter()
-    records, scenes, imagine_calls = [], [], []
+    names = list(models) or [None]
+    records: dict = {n: [] for n in names}
+    scenes: dict = {n: [] for n in names}
+    imagine_calls: list[int] = []
     save = Path(save_dir) if save_dir else None
+    silhouettes = planned_silhouettes(config)
+    metas: dict = {}
     for seed in tqdm(list(seeds), desc=f"verify {config.embodiment}", disable=not progress):
         if time_limit_s is not None and time.perf_counter() - t0 > time_limit_s:
             break
         scene = sim_scene_observation(config, seed)
         policy, executor = SimPlanPolicy(config, seed), SimExecutor(config)
         vcfg = VerifyConfig(num_candidates=num_candidates, max_rounds=rounds, min_confidence=threshold, seed=int(seed))
-        loops = {}
-        if model is not None:
-            imaginer = ModelImaginer(model, clip_frames, steps, decode, guidance)
-            loops["model"] = propose_imagine_verify_act(scene.observation, policy, sim_anticipator(scene), imaginer,
-                                                        judge, executor, vcfg)
+        learned = {}
+        for name, m in models.items():
+            imaginer = ModelImaginer(m, clip_frames, steps, decode, guidance,
+                                     silhouettes if sources[name] == "robot_silhouette" else None)
+            learned[name] = propose_imagine_verify_act(scene.observation, policy, sim_anticipator(scene), imaginer,
+                                                       judge, executor, vcfg)
             imagine_calls.append(imaginer.calls)
+        bound = None
         if simulator_bound:
-            loops["simulator"] = propose_imagine_verify_act(scene.observation, policy, sim_anticipator(scene),
-                                                            SimulatorImaginer(executor, policy), judge, executor, vcfg)
-        ref = next(iter(loops.values()))
-        scene_rec = {"seed": int(seed), **{f"{k}_loop": v.summary() for k, v in loops.items()}}
+            bound = propose_imagine_verify_act(scene.observation, policy, sim_anticipator(scene),
+                                               SimulatorImaginer(executor, policy), judge, executor, vcfg)
+        ref = next(iter(learned.values())) if learned else bound
         with_oracle = oracle_anticipation and scene.object_surface_world is not None
         oracle_ant = sim_anticipator(scene, "oracle") if with_oracle else None
-        for i, c in enumerate(ref.candidates):
-            ep = executor.episode(c.trajectory)
-            md = c.trajectory.metadata
-            gt = ep.ground_truth["contact_patch"]
-            rec = {"seed": int(seed), "embodiment": config.embodiment, "position": i, "round": c.round,
-                   "kind": md["kind"], "strategy": md["strategy"], "grasp_offset": md.get("grasp_offset"),
-                   "place_offset": md.get("place_offset"), "real_success": bool(ep.success),
-                   "real_outcome": ep.metadata["outcome"],
-                   "anticipation_recovered": _f1(score_flow(c.flow, gt))}
-            if oracle_ant is not None:
-                rec["anticipation_oracle_mesh"] = _f1(score_flow(oracle_ant(c.trajectory), gt))
-            for name, out in loops.items():
-                cc = out.candidates[i]
-                assert candidate_key(cc.trajectory.metadata) == candidate_key(md)
-                rec[name] = {"success": bool(cc.verdict.success), "confidence": float(cc.verdict.confidence),
-                             "accepted": cc.accepted, "chosen": out.chosen == i, "reason": cc.verdict.reason}
-                if save is not None:
-                    rec[name]["saved"] = _save_candidate(
-                        save / config.embodiment / f"scene_{seed}" / f"{name}_{i}_{md['kind']}", cc,
-                        ep.camera_stream().rgb.read_all() if name == "model" or model is None else None)
-            records.append(rec)
-        scenes.append(scene_rec)
-        meta = {"embodiment": config.embodiment, "judge": judge.name,
+        for name in names:
+            loops = {**({"model": learned[name]} if name is not None else {}),
+                     **({"simulator": bound} if bound is not None else {})}
+            scenes[name].append({"seed": int(seed), **{f"{k}_loop": v.summary() for k, v in loops.items()}})
+            folder = (save / name) if (save is not None and multi) else save
+            for i, c in enumerate(ref.candidates):
+                ep = executor.episode(c.trajectory)
+                md = c.trajectory.metadata
+                gt = ep.ground_truth["contact_patch"]
+                rec = {"seed": int(seed), "embodiment": config.embodiment, "position": i, "round": c.round,
+                       "kind": md["kind"], "strategy": md["strategy"], "grasp_offset": md.get("grasp_offset"),
+                       "place_offset": md.get("place_offset"), "real_success": bool(ep.success),
+                       "real_outcome": ep.metadata["outcome"],
+                       "anticipation_recovered": _f1(score_flow(c.flow, gt))}
+                if oracle_ant is not None:
+                    rec["anticipation_oracle_mesh"] = _f1(score_flow(oracle_ant(c.trajectory), gt))
+                for wm, out in loops.items():
+                    cc = out.candidates[i]
+                    assert candidate_key(cc.trajectory.metadata) == candidate_key(md)
+                    rec[wm] = {"success": bool(cc.verdict.success), "confidence": float(cc.verdict.confidence),
+                               "accepted": cc.accepted, "chosen": out.chosen == i, "reason": cc.verdict.reason}
+                    if folder is not None:
+                        rec[wm]["saved"] = _save_candidate(
+                            folder / config.embodiment / f"scene_{seed}" / f"{wm}_{i}_{md['kind']}", cc,
+                            ep.camera_stream().rgb.read_all() if wm == "model" or name is None else None)
+                records[name].append(rec)
+            metas[name] = {
+                "embodiment": config.embodiment, "judge": judge.name, "control_source": sources.get(name),
                 "judge_tracker": getattr(judge, "tracker_used", None), "num_candidates": num_candidates,
-                "rounds": rounds, "threshold": threshold, "decode": decode, "steps": steps, "clip_frames": clip_frames,
+                "rounds": rounds, "threshold": threshold, "decode": decode, "clip_frames": clip_frames,
+                "steps": None if name is None else _bare(models[name]).resolve_steps(steps),
                 "imagine_calls_per_scene": sorted(set(imagine_calls)), "seconds": round(time.perf_counter() - t0, 1),
-                "scenes": scenes, "candidates": records}
-        if checkpoint is not None:
-            atomic_write_json(checkpoint, meta)
-    return result_from_records(meta)
+                "scenes": scenes[name], "candidates": records[name]}
+            if checkpoint is not None:
+                atomic_write_json(f"{checkpoint}.{name}.json" if multi else checkpoint, metas[name])
+    if not metas:
+        raise ValidationError("seeds", "at least one scene before the time limit", "none")
+    results = {name: result_from_records(metas[name]) for name in names}
+    return results if multi else results[names[0]]
 
 
 def result_from_records(meta: dict) -> dict:
