@@ -1,6 +1,7 @@
 """The committed demo models (src/contactflow/assets/models) load and reproduce their held-out
-numbers on one clip: episode sim_1000 (seed 1000), frames 12-28, 20 steps, seed 0, the simulator's
-ground-truth contact flow, as in docs/results/model_demo_heldout/results.json."""
+numbers on one clip: episode sim_1000 (seed 1000), frames 12-28, each model's own sampler steps (its
+manifest's: 1 for the v3 models), seed 0, the simulator's ground-truth contact flow, as in
+docs/results/model_demo_heldout/results.json."""
 
 import json
 from pathlib import Path
@@ -37,7 +38,8 @@ def test_each_committed_demo_model_reproduces_its_heldout_numbers_on_one_clip(he
     sources = {label: checkpoint_control_source(MODELS_DIR / name) for label, name in CHECKPOINTS.items()}
     assert sources == {"contact flow": "contact_flow", "robot silhouette": "robot_silhouette",
                        "no contact flow": "contact_flow"}
-    result = evaluate_demo(models, heldout_clip, start=12, num_frames=17, steps=20, seed=0, progress=False,
+    assert {m.default_steps for m in models.values()} == {1}
+    result = evaluate_demo(models, heldout_clip, start=12, num_frames=17, seed=0, progress=False,
                            control_sources=sources)
     row = result["per_clip"][0]
     assert row["episode_id"] == "sim_1000"

@@ -1,32 +1,43 @@
 #!/bin/bash
-# The demo models v2 (session 5, 2026-12-16), from nothing to the committed checkpoints and their numbers.
+# The demo models v3 (session 6, 2026-12-16), from nothing to the committed checkpoints and their numbers.
 # Run on the shared 2-core CPU machine (no GPU), from the repository root with the venv active.
-# W is a scratch folder (it was /work/d17); the three trainings ran side by side (~45 min, 1 thread each).
+# W is a scratch folder (it was /work/d17 for data and latents, /work/s6 for the v3 runs); two trainings ran
+# side by side (~18 min each, 1 thread each). v2 (session 5) was the same with preset tiny_pca (velocity
+# prediction), evaluated with --steps 20; its recipe is this file at commit d361291.
 set -e
-W=${W:-/tmp/demo_v2}; M=src/contactflow/assets/models; mkdir -p $W
+W=${W:-/tmp/demo_v3}; M=src/contactflow/assets/models; mkdir -p $W
 # data: close framing (the cube spans ~8 px of 64x64), Panda only for training; held-out Panda and Kuka-WSG50
 contactflow demo-model data --framing close --out $W/train_close --episodes 300 --first-seed 0
 contactflow demo-model data --framing close --out $W/heldout_close_panda --episodes 40 --first-seed 1000
 contactflow demo-model data --framing close --out $W/heldout_close_kuka_wsg50 --episodes 40 --first-seed 1000 --embodiment kuka_wsg50
 contactflow demo-model data --framing close --out $W/sim_heldout --episodes 20 --first-seed 1000
-# the codec: 32 principal components of 4-frame 4x4 pixel blocks, fitted by an SVD (seconds)
-contactflow demo-model vae --preset tiny_pca --data $W/train_close --out $W/init_pca
+# the codec: 32 principal components of 4-frame 4x4 pixel blocks, fitted by an SVD (seconds); the network
+# of preset tiny_pca_sample predicts the clean sample
+contactflow demo-model vae --preset tiny_pca_sample --data $W/train_close --out $W/init
 # three trainings, differing only in the control (configs: train_config.json next to each model;
-# weights=$W/init_pca, data.source=$W/train_close, data.latents_dir=$W/latents_pca, object_weight 5)
-contactflow train $M/demo_contactflow/train_config.json --set weights=$W/init_pca --set data.source=$W/train_close \
+# weights=$W/init, data.source=$W/train_close, data.latents_dir=$W/latents_pca, object_weight 5, 3,000 steps)
+contactflow train $M/demo_contactflow/train_config.json --set weights=$W/init --set data.source=$W/train_close \
     --set output_dir=$W/runs/cf --precompute-latents $W/latents_pca --json
 for r in no_control:nocf silhouette:sil; do
-  contactflow train $M/demo_${r%%:*}/train_config.json --set weights=$W/init_pca --set data.source=$W/train_close \
+  contactflow train $M/demo_${r%%:*}/train_config.json --set weights=$W/init --set data.source=$W/train_close \
       --set data.latents_dir=$W/latents_pca --set output_dir=$W/runs/${r##*:} --json
 done
+# packaged with their default sampler steps: 1 (the lever table in docs/model.md)
 for r in cf:demo_contactflow nocf:demo_no_control sil:demo_silhouette; do
-  contactflow demo-model package --final $W/runs/${r%%:*}/final --dest $M/${r##*:} \
+  contactflow demo-model package --final $W/runs/${r%%:*}/final --dest $M/${r##*:} --steps 1 \
       --file $W/runs/${r%%:*}/train_log.jsonl --file $W/runs/${r%%:*}/final/train_config.json
 done
-# held-out numbers (docs/results/model_demo_heldout) and the object-carry table (docs/results/model_carry/results_v2.*)
+# held-out numbers (docs/results/model_demo_heldout) and the object-carry table (docs/results/model_carry/results_v3.*)
 contactflow demo-model evaluate --model "contact flow=$M/demo_contactflow" --model "robot silhouette=$M/demo_silhouette" \
-    --model "no contact flow=$M/demo_no_control" --heldout $W/sim_heldout --out $W/eval_heldout --steps 20 \
+    --model "no contact flow=$M/demo_no_control" --heldout $W/sim_heldout --out $W/eval_heldout \
     --decode direct --decode first_frame_residual --decode first_frame_composite --vae-reference
 contactflow demo-model evaluate-carry --model "contact flow=$M/demo_contactflow" --model "robot silhouette=$M/demo_silhouette" \
     --model "first frame only=$M/demo_no_control" --heldout panda=$W/heldout_close_panda \
-    --heldout kuka_wsg50=$W/heldout_close_kuka_wsg50 --out $W/carry --steps 20 --clips 30
+    --heldout kuka_wsg50=$W/heldout_close_kuka_wsg50 --out $W/carry --clips 30
+# the lever table (v2 velocity vs v3 sample vs sample + residual latents; 1, 3, 20 steps): docs/results/model_carry/levers_v3.py
+# verify, the three models on the same 30 held-out scenes x 6 candidates per embodiment (docs/verify.md)
+for e in panda kuka_wsg50; do
+  contactflow verify --model "contact flow=demo_contactflow" "robot silhouette=demo_silhouette" \
+      "first frame only=demo_no_control" --scenes 30 --embodiment $e --policy-eval --save $W/verify_save \
+      --checkpoint $W/vck --out $W/verify_$e.json
+done
