@@ -1,5 +1,5 @@
 #!/bin/bash
-# The demo models v3 (session 6, 2026-12-16), from nothing to the committed checkpoints and their numbers.
+# The demo models v4 (session 6, 2026-12-16: v3 trained for a second cosine cycle), from nothing to the committed checkpoints and their numbers.
 # Run on the shared 2-core CPU machine (no GPU), from the repository root with the venv active.
 # W is a scratch folder (it was /work/d17 for data and latents, /work/s6 for the v3 runs); two trainings ran
 # side by side (~18 min each, 1 thread each). v2 (session 5) was the same with preset tiny_pca (velocity
@@ -22,12 +22,19 @@ for r in no_control:nocf silhouette:sil; do
   contactflow train $M/demo_${r%%:*}/train_config.json --set weights=$W/init --set data.source=$W/train_close \
       --set data.latents_dir=$W/latents_pca --set output_dir=$W/runs/${r##*:} --json
 done
-# packaged with their default sampler steps: 1 (the lever table in docs/model.md)
-for r in cf:demo_contactflow nocf:demo_no_control sil:demo_silhouette; do
-  contactflow demo-model package --final $W/runs/${r%%:*}/final --dest $M/${r##*:} --steps 1 \
-      --file $W/runs/${r%%:*}/train_log.jsonl --file $W/runs/${r%%:*}/final/train_config.json
+# (v3 was these three runs, packaged as below from runs/<r>/final.) v4: a second 3,000-step cosine cycle from
+# the v3 weights, fresh optimizer, seed 1 (the three ran side by side, ~28 min)
+for r in cf nocf sil; do
+  contactflow train $W/runs/$r/final/train_config.json --set weights=$W/runs/$r/final --set seed=1 \
+      --set data.source=$W/train_close --set data.latents_dir=$W/latents_pca --set output_dir=$W/runs/${r}2 --json
 done
-# held-out numbers (docs/results/model_demo_heldout) and the object-carry table (docs/results/model_carry/results_v3.*)
+# packaged with their default sampler steps: 1 (the lever table in docs/model.md); the log holds both cycles
+for r in cf:demo_contactflow nocf:demo_no_control sil:demo_silhouette; do
+  cat $W/runs/${r%%:*}/train_log.jsonl $W/runs/${r%%:*}2/train_log.jsonl > $W/train_log.jsonl
+  contactflow demo-model package --final $W/runs/${r%%:*}2/final --dest $M/${r##*:} --steps 1 \
+      --file $W/train_log.jsonl --file $W/runs/${r%%:*}2/final/train_config.json
+done
+# held-out numbers (docs/results/model_demo_heldout) and the object-carry table (docs/results/model_carry/results_v4.*)
 contactflow demo-model evaluate --model "contact flow=$M/demo_contactflow" --model "robot silhouette=$M/demo_silhouette" \
     --model "no contact flow=$M/demo_no_control" --heldout $W/sim_heldout --out $W/eval_heldout \
     --decode direct --decode first_frame_residual --decode first_frame_composite --vae-reference
