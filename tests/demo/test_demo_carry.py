@@ -8,13 +8,22 @@ from contactflow.model.model_names import DEMO_MODELS_DIR as MODELS_DIR
 from contactflow.model.world_model import ContactFlowWorldModel
 
 
-def test_evaluate_carry_scores_every_row_and_copying_frame_0_finds_the_unmoved_cube(tmp_path):
+def _heldout(tmp_path, seed: int):
+    """One simulated held-out demo episode (`contactflow demo-model data`)."""
     held = tmp_path / "held"
-    assert main(["demo-model", "data", "--out", str(held), "--episodes", "1", "--first-seed", "1000",
+    assert main(["demo-model", "data", "--out", str(held), "--episodes", "1", "--first-seed", str(seed),
                  "--no-progress"]) == 0
-    clips = carry_clips(held, 64, 64)
+    return held
+
+
+def _evaluate(held):
     model = ContactFlowWorldModel.from_pretrained(MODELS_DIR / "demo_contactflow")
-    r = evaluate_carry({"cf": model}, clips, steps=1, progress=False)
+    return evaluate_carry({"cf": model}, carry_clips(held, 64, 64), steps=1, progress=False)
+
+
+def test_evaluate_carry_scores_every_row_and_copying_frame_0_finds_the_unmoved_cube(tmp_path):
+    held = _heldout(tmp_path, 1000)
+    r = _evaluate(held)
     assert set(r["summary"]) == {"cf", "copy frame 0", "VAE round trip (cf)"}
     copy = r["per_clip"][0]["copy frame 0"]
     # the repeated real frame 0 always shows the cube (found in every visible frame) where it started,
@@ -31,12 +40,7 @@ def test_evaluate_carry_scores_every_row_and_copying_frame_0_finds_the_unmoved_c
 def test_the_committed_codec_round_trip_passes_the_trackers_bar(tmp_path):
     """Issue 17 (1): on the codec's round trip of the truth the tracker finds the cube in >= 95% of
     frames within 2 px (the learned v1 VAE found it in 64%, 4.8 px off). One held-out clip."""
-    held = tmp_path / "held"
-    assert main(["demo-model", "data", "--out", str(held), "--episodes", "1", "--first-seed", "1001",
-                 "--no-progress"]) == 0
-    clips = carry_clips(held, 64, 64)
-    model = ContactFlowWorldModel.from_pretrained(MODELS_DIR / "demo_contactflow")
-    r = evaluate_carry({"cf": model}, clips, steps=1, progress=False)
+    r = _evaluate(_heldout(tmp_path, 1001))
     rt = r["per_clip"][0]["VAE round trip (cf)"]
     assert rt["n_visible"] >= 8
     assert rt["detection_rate"] >= 0.95 and rt["centroid_error_px"] <= 2.0, rt

@@ -20,7 +20,7 @@ from contactflow.cli import _checks as C
 from contactflow.cli.verbs import VERBS
 from contactflow.core.atomic import atomic_write_json
 from contactflow.core.errors import ValidationError
-from contactflow.demo.carry import carry_clips, carry_table, evaluate_carry, json_ready
+from contactflow.demo.carry import carry_clips, carry_table, evaluate_carry, json_ready, steps_label
 from contactflow.demo.heldout import evaluate_demo, results_table, save_strip, write_heldout_results
 from contactflow.demo.scenes import DEMO_FRAMING, FRAMINGS, generate_demo_data
 from contactflow.model.block_pca_vae import BlockPCAVAE, fit_block_pca
@@ -189,18 +189,13 @@ def run_evaluate_carry(args) -> int:
         r["settings"].update(heldout=path, size=args.size, models={k: str(v) for k, v in
                                                                   (s.split("=", 1) for s in args.model)})
         results[label] = r
-        steps = _steps_label(models, args.steps)
+        steps = steps_label(models, args.steps)
         md.append(f"### {label} ({len(clips)} held-out clips, {args.size}x{args.size}, {steps})\n\n"
                   + carry_table(r) + "\n")
         atomic_write_json(out / "results.json", json_ready(results))
         (out / "results.md").write_text("\n".join(md))
         print(md[-1], flush=True)
     return 0
-
-
-def _steps_label(models: dict, steps: int | None) -> str:
-    used = sorted({m.resolve_steps(steps) for m in models.values()})
-    return ", ".join(str(u) for u in used) + (" step" if used == [1] else " steps")
 
 
 def _load_models(specs: list[str]) -> tuple[dict, dict]:

@@ -199,6 +199,12 @@ def carry_table(result: dict, rows: list[str] | None = None) -> str:
     return "\n".join(lines)
 
 
+def steps_label(models: dict, steps: int | None, noun: str = "step") -> str:
+    """"1 step" / "20 steps" / "1, 20 steps": the sampler steps the models use (``steps`` or each one's own)."""
+    used = sorted({m.resolve_steps(steps) for m in models.values()})
+    return ", ".join(str(u) for u in used) + f" {noun}" + ("" if used == [1] else "s")
+
+
 def json_ready(obj):
     """``obj`` with every NaN/inf float replaced by None (a frame where the object was not found has
     no centroid: ``null`` in the results JSON, never a made-up number)."""

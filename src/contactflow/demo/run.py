@@ -24,7 +24,7 @@ from contactflow.core.atomic import atomic_write_json
 from contactflow.core.errors import FileFormatError, ValidationError
 from contactflow.core.viz import overlay
 from contactflow.data.lerobot import LeRobotWriter
-from contactflow.demo.carry import json_ready
+from contactflow.demo.carry import json_ready, steps_label
 from contactflow.demo.config import DemoConfig
 from contactflow.demo.heldout import evaluate_demo
 from contactflow.demo.scenes import demo_sim_config
@@ -40,11 +40,6 @@ logger = logging.getLogger(__name__)
 MARKER = ".contactflow-demo"
 MODELS_DIR = Path(__file__).resolve().parent.parent / "assets" / "models"
 
-
-
-def _steps_text(models: dict, steps: int | None) -> str:
-    used = sorted({m.resolve_steps(steps) for m in models.values()})
-    return ", ".join(str(u) for u in used) + (" sampling step" if used == [1] else " sampling steps")
 
 def _prepare_out(out: Path) -> None:
     """Create ``out``; refuse a non-empty folder that a previous demo did not write."""
@@ -185,10 +180,11 @@ def run_demo(config: DemoConfig, extra_sections: Callable[[Path], tuple[list[str
         logger.info("%s: imagined and scored in %.0f s", emb, timings[f"imagine_evaluate_{emb}_s"])
 
     train_emb = config.embodiments[0]
+    steps = steps_label(models, config.imagine_steps, "sampling step")
     tables = [extraction_table(extraction),
               rollout_table(f"Rollouts on held-out {train_emb} scenes (the training embodiment)", rollouts[train_emb],
                             f"frames {window['start'] + 1}..{window['start'] + window['num_frames'] - 1} of each clip, "
-                            f"{_steps_text(models, config.imagine_steps)}, imagined from the extracted contact flow; "
+                            f"{steps}, imagined from the extracted contact flow; "
                             "metrics outside the robot mask.")]
     for emb in config.embodiments[1:]:
         tables.append(rollout_table(f"Embodiment transfer: models trained on {train_emb} only, evaluated on {emb}",

@@ -84,6 +84,11 @@ def _plan(scene, config: SimConfig, task_rng, seed: int):
     return failure_mode, plan_pick_and_place(scene, config, config.episode_phases, failure_mode, task_rng, draw)
 
 
+def _look_at(scene, cid) -> np.ndarray:
+    """Where the exterior cameras look: above the middle of the object and the tray."""
+    return (scene.target.pose(cid)[:3, 3] + scene.tray_center) / 2 + [0, 0, 0.05]
+
+
 def planned_trajectory(config: SimConfig, seed: int) -> dict:
     """The scripted plan of episode ``seed`` *before* it is executed: what a policy hands over.
 
@@ -115,8 +120,7 @@ def planned_agent_masks(config: SimConfig, seed: int) -> np.ndarray:
     object), so verifying with it is fair. Same scene, camera and draws as ``simulate_episode``.
     """
     cid, scene, cam_rng, task_rng, _ = _settled_scene(config, seed)
-    look_at = (scene.target.pose(cid)[:3, 3] + scene.tray_center) / 2 + [0, 0, 0.05]
-    spec = draw_exterior_camera(cam_rng, config.camera, config.width, config.height, look_at)
+    spec = draw_exterior_camera(cam_rng, config.camera, config.width, config.height, _look_at(scene, cid))
     lighting = draw_lighting(cam_rng, config.appearance)
     _, plan = _plan(scene, config, task_rng, seed)
     robot = scene.robot
@@ -153,7 +157,7 @@ def simulate_episode(config: SimConfig, seed: int, episode_id: str | None = None
 
     cid, scene, cam_rng, task_rng, sample_seed = _settled_scene(config, seed)
 
-    look_at = (scene.target.pose(cid)[:3, 3] + scene.tray_center) / 2 + [0, 0, 0.05]
+    look_at = _look_at(scene, cid)
     specs = [draw_exterior_camera(cam_rng, config.camera, config.width, config.height, look_at)
              for _ in range(config.num_exterior_cameras)]
     names = ["exterior"] + [f"exterior_{i + 2}" for i in range(config.num_exterior_cameras - 1)]

@@ -224,7 +224,7 @@ class ModelImaginer:
         T = flows[0].num_frames
         n = self.clip_frames
         wm = self.model if isinstance(self.model, WorldModel) else None
-        bare = wm.model if wm is not None else self.model
+        bare = _bare(self.model)
         videos: list[list[np.ndarray]] = []
         # a silhouette model's control: each plan's own robot silhouette (source resolution)
         masks = [self.silhouettes(f) for f in flows] if self.silhouettes is not None else None
@@ -355,22 +355,26 @@ def measure_verifier(model, config, seeds, judge=None, steps: int | None = None,
         ref = next(iter(learned.values())) if learned else bound
         with_oracle = oracle_anticipation and scene.object_surface_world is not None
         oracle_ant = sim_anticipator(scene, "oracle") if with_oracle else None
+        facts = []  # per candidate, shared by every model: the execution and the anticipation scores
+        for i, c in enumerate(ref.candidates):
+            ep = executor.episode(c.trajectory)
+            md = c.trajectory.metadata
+            gt = ep.ground_truth["contact_patch"]
+            rec = {"seed": int(seed), "embodiment": config.embodiment, "position": i, "round": c.round,
+                   "kind": md["kind"], "strategy": md["strategy"], "grasp_offset": md.get("grasp_offset"),
+                   "place_offset": md.get("place_offset"), "real_success": bool(ep.success),
+                   "real_outcome": ep.metadata["outcome"],
+                   "anticipation_recovered": _f1(score_flow(c.flow, gt))}
+            if oracle_ant is not None:
+                rec["anticipation_oracle_mesh"] = _f1(score_flow(oracle_ant(c.trajectory), gt))
+            facts.append((ep, md, rec))
         for name in names:
             loops = {**({"model": learned[name]} if name is not None else {}),
                      **({"simulator": bound} if bound is not None else {})}
             scenes[name].append({"seed": int(seed), **{f"{k}_loop": v.summary() for k, v in loops.items()}})
             folder = (save / name) if (save is not None and multi) else save
-            for i, c in enumerate(ref.candidates):
-                ep = executor.episode(c.trajectory)
-                md = c.trajectory.metadata
-                gt = ep.ground_truth["contact_patch"]
-                rec = {"seed": int(seed), "embodiment": config.embodiment, "position": i, "round": c.round,
-                       "kind": md["kind"], "strategy": md["strategy"], "grasp_offset": md.get("grasp_offset"),
-                       "place_offset": md.get("place_offset"), "real_success": bool(ep.success),
-                       "real_outcome": ep.metadata["outcome"],
-                       "anticipation_recovered": _f1(score_flow(c.flow, gt))}
-                if oracle_ant is not None:
-                    rec["anticipation_oracle_mesh"] = _f1(score_flow(oracle_ant(c.trajectory), gt))
+            for i, (ep, md, shared) in enumerate(facts):
+                rec = dict(shared)
                 for wm, out in loops.items():
                     cc = out.candidates[i]
                     assert candidate_key(cc.trajectory.metadata) == candidate_key(md)
