@@ -17,6 +17,10 @@ from contactflow.core.errors import ValidationError
 from contactflow.data import robot_descriptions
 
 
+DRIVEN_BY = ("joints", "ee_pose")
+"""How an embodiment's description is posed per frame (``EmbodimentSpec.driven_by``)."""
+
+
 @dataclass(frozen=True)
 class GripperSpec:
     """A parallel (or multi-finger) gripper.
@@ -109,6 +113,14 @@ class EmbodimentSpec:
             the flange, e.g. DROID's ``panda_link8``).
         build: for a description generated here (not a file that ships): a function returning its
             path (``data.robot_descriptions``); ``description_file`` then only names it.
+        driven_by: what places the description in the world per frame: ``"joints"`` (the whole
+            arm, forward kinematics of ``RobotTrack.joint_positions`` from ``T_world_base``) or
+            ``"ee_pose"`` (a gripper-only description whose root follows the recorded
+            ``RobotTrack.ee_pose`` times ``ee_mount``, its opening joints set from
+            ``gripper_state`` by ``GripperSpec.positions_for_states``; the arm is not described,
+            so rendered agent masks cover the gripper only).
+        ee_mount: (4, 4) as nested tuples, the description's root in the frame of
+            ``RobotTrack.ee_pose`` (the TCP); used when ``driven_by == "ee_pose"``.
     """
 
     name: str
@@ -118,6 +130,28 @@ class EmbodimentSpec:
     gripper: GripperSpec
     extra: dict = field(default_factory=dict)
     build: Callable[[], str] | None = field(default=None, compare=False)
+    driven_by: str = "joints"
+    ee_mount: tuple[tuple[float, ...], ...] = ()
+
+    def __post_init__(self):
+        if self.driven_by not in DRIVEN_BY:
+            raise ValidationError(f"EmbodimentSpec({self.name}).driven_by", f"one of {DRIVEN_BY}",
+                                  repr(self.driven_by))
+        if self.driven_by == "ee_pose":
+            m = np.asarray(self.ee_mount, np.float64)
+            if m.shape != (4, 4) or not np.isfinite(m).all() or not np.allclose(m[3], (0, 0, 0, 1)):
+                raise ValidationError(f"EmbodimentSpec({self.name}).ee_mount", "a rigid 4x4 transform "
+                                      "(nested tuples) for an ee_pose-driven embodiment", repr(self.ee_mount))
+
+    @property
+    def mount_matrix(self) -> np.ndarray:
+        """(4, 4) ``T_ee_root`` of an ee_pose-driven embodiment (identity otherwise)."""
+        return np.asarray(self.ee_mount, np.float64) if self.ee_mount else np.eye(4)
+
+    @property
+    def gripper_only(self) -> bool:
+        """The description is the gripper alone (its masks do not cover the arm)."""
+        return self.driven_by == "ee_pose"
 
     def resolve_path(self) -> str:
         """Absolute path of the description file."""
@@ -250,3 +284,36 @@ KUKA_WSG50 = register_embodiment(EmbodimentSpec(
     },
 ))
 
+
+# AgiBot World's G1 (A2D): a gripper-only description driven by the recorded end pose. No G1/A2D
+# arm description is public; AgiBot World records each arm's end flange (state/end/*) and
+# gripper (state/effector/position 0 .. 120), so the gripper alone is placed at the flange every
+# frame (``driven_by="ee_pose"``; the AgiBot reader's ``arm=`` picks which arm fills the track).
+# The parallel two-finger gripper is generated from assumed dimensions (data/robot_descriptions.py,
+# docs/readers.md): 120 mm stroke, fingers closing along the flange y axis, TCP 0.095 m along
+# the flange z axis. ``RobotTrack.ee_pose`` is the TCP; the gripper base sits 0.095 m back from it.
+AGIBOT_G1 = register_embodiment(EmbodimentSpec(
+    name="agibot_g1",
+    description_file="agibot_g1_gripper.urdf (generated: data.robot_descriptions)",
+    in_pybullet_data=False,
+    arm_joints=(),
+    gripper=GripperSpec(
+        finger_links=("left_finger", "right_finger"),
+        finger_labels=("gripper/left_finger", "gripper/right_finger"),
+        opening_joints=("left_finger_joint", "right_finger_joint"),
+        open_width=robot_descriptions.AGIBOT_G1_STROKE,
+        closing_threshold=0.1,
+        tcp_link="g1_gripper_base",
+        tcp_offset=(0.0, 0.0, robot_descriptions.AGIBOT_G1_FLANGE_TCP),
+        open_positions=(robot_descriptions.AGIBOT_G1_STROKE / 2,) * 2,
+        closed_positions=(0.0, 0.0),
+        closing_axis=(0.0, 1.0, 0.0),
+        approach_axis=(0.0, 0.0, 1.0),
+    ),
+    extra={"flange_tcp_offset": [0.0, 0.0, robot_descriptions.AGIBOT_G1_FLANGE_TCP],
+           "source": "generated: a parallel gripper of assumed dimensions (no public G1/A2D description)"},
+    build=robot_descriptions.agibot_g1_gripper_description,
+    driven_by="ee_pose",
+    ee_mount=((1.0, 0.0, 0.0, 0.0), (0.0, 1.0, 0.0, 0.0), (0.0, 0.0, 1.0, -robot_descriptions.AGIBOT_G1_FLANGE_TCP),
+              (0.0, 0.0, 0.0, 1.0)),
+))

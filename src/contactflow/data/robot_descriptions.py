@@ -205,3 +205,50 @@ def droid_panda_robotiq_description() -> str:
     if not path.is_file():
         atomic_write_text(path, text)
     return str(path)
+
+
+# ---------------------------------------------------------------------------------------- AgiBot G1 gripper
+# AgiBot World's G1 (A2D) records the end flange of each arm (``state/end/*``) and the gripper as
+# ``state/effector/position`` 0 .. 120; no description of its gripper (AgiBot's OmniPicker, an
+# adaptive single-actuator gripper) is public. The gripper below is a parallel two-finger gripper
+# made of boxes, every dimension an assumption (docs/readers.md "AgiBot World"):
+AGIBOT_G1_STROKE = 0.120
+"""Gap between the finger pads when fully open, meters: the release's 0 .. 120 effector range read
+as millimeters of opening (a third-party translation of the dataset card calls the field the
+gripper's opening range in mm), an assumption."""
+AGIBOT_G1_HOUSING = (0.06, 0.16, 0.07)
+"""Housing box (x, y, z) on the flange, meters; y is the closing axis (assumed)."""
+AGIBOT_G1_FINGER = (0.025, 0.012, 0.05)
+"""Finger box (width x, thickness y, length z), meters (assumed); each pad's inner face moves
+from y = +-0.060 (open) to 0 (closed)."""
+AGIBOT_G1_FLANGE_TCP = AGIBOT_G1_HOUSING[2] + AGIBOT_G1_FINGER[2] / 2
+"""Flange -> TCP along the flange z axis, meters: the pad centres (0.095 m), an assumption."""
+
+
+def agibot_g1_gripper_urdf() -> str:
+    """URDF text of the assumed G1 parallel gripper: ``g1_gripper_base`` at the flange (z toward
+    the fingers, fingers closing along y), prismatic ``left_finger_joint`` / ``right_finger_joint``
+    (0 closed .. 0.060 m open each, the pad's inner face at y = +-q)."""
+    robot = ET.Element("robot", name="agibot_g1_gripper")
+    base = "g1_gripper_base"
+    hx, hy, hz = AGIBOT_G1_HOUSING
+    _box(_link(robot, base), (hx, hy, hz), (0.0, 0.0, hz / 2))
+    fx, fy, fz = AGIBOT_G1_FINGER
+    half = AGIBOT_G1_STROKE / 2
+    for side, sign in (("left", 1.0), ("right", -1.0)):
+        link = f"{side}_finger"
+        _box(_link(robot, link), (fx, fy, fz), (0.0, sign * fy / 2, fz / 2))
+        _joint(robot, f"{side}_finger_joint", "prismatic", base, link, (0.0, 0.0, hz), axis=(0.0, sign, 0.0),
+               limit=(0.0, half))
+    ET.indent(robot)
+    return '<?xml version="1.0"?>\n' + ET.tostring(robot, encoding="unicode") + "\n"
+
+
+def agibot_g1_gripper_description() -> str:
+    """Path of the generated G1 gripper URDF (written once per content into ``cache_dir()``)."""
+    text = agibot_g1_gripper_urdf()
+    digest = hashlib.sha256(text.encode()).hexdigest()[:12]
+    path = cache_dir() / f"agibot_g1_gripper-{digest}.urdf"
+    if not path.is_file():
+        atomic_write_text(path, text)
+    return str(path)

@@ -262,6 +262,8 @@ def _extract_one(job: ExtractJob, index: int) -> dict:
             rec["outputs"] = write_outputs(job.out, episode.episode_id, None, None, res.qc)
             rec["reason"] = "rejected_by_interaction_filter"
             rec["detail"] = res.qc["interaction_filter"]["reason"]
+        if res.qc["agent_masks"]["note"]:
+            rec["note"] = res.qc["agent_masks"]["note"]
         rec.update(status=status, points=res.qc["points"], contact_frames=res.qc["contact_frames"],
                    dropped_frames=len(res.qc["dropped_frames"]), noun_extractor=res.qc["noun_extractor"],
                    timings_s=res.qc["timings_s"])
@@ -399,6 +401,9 @@ class RunSummary:
                           "detail": redact(" ".join(str(r.get("detail", "")).split()))[:300]}
                          for r in recs if r["status"] != "done"],
                "redone": list(self.redone)}
+        notes = sorted({r["note"] for r in recs if r.get("note")})
+        if notes:  # e.g. agent masks of a gripper-only embodiment: the arm is not masked
+            out["notes"] = {n: sorted(r["id"] for r in recs if r.get("note") == n) for n in notes}
         scored = [r for r in recs if r.get("score")]
         if scored:
             out["score_backends"] = sorted({r.get("backends") or "custom" for r in scored})

@@ -273,7 +273,10 @@ class SimConfig:
     place_offset: tuple[float, float] = (0.0, 0.0)
 
     def __post_init__(self):
-        get_embodiment(self.embodiment)
+        if get_embodiment(self.embodiment).gripper_only:
+            raise ValidationError("embodiment", "an embodiment with an arm description (the simulator drives the "
+                                                "arm by inverse kinematics)",
+                                  f"{self.embodiment!r}, a gripper-only description driven by a recorded end pose")
         object.__setattr__(self, "objects", validate_object_patterns(self.objects or IN_DISTRIBUTION))
         object.__setattr__(self, "distractor_objects",
                            validate_object_patterns(self.distractor_objects or IN_DISTRIBUTION))

@@ -21,8 +21,11 @@ camera`` nesting is what the release tars extract to, and is also accepted witho
         state/end/orientation (T, 2, 4)     quaternions x, y, z, w
         timestamp (T,)                      nanoseconds
 
-See docs/readers.md ("AgiBot World") for what is assumed: the robot (AgiBot G1 / A2D) has no
-registered description here, so extraction skips its episodes as ``unknown_embodiment``.
+See docs/readers.md ("AgiBot World") for what is assumed. The robot (AgiBot G1 / A2D) has no
+public arm description: its episodes carry the embodiment ``agibot_g1``, a gripper-only
+description of assumed dimensions driven by the recorded end pose (``EmbodimentSpec.driven_by ==
+"ee_pose"``, ``contactflow.data.robot_descriptions``), so extraction renders and masks the gripper
+of the arm chosen by ``arm=``, not the arms.
 """
 
 from __future__ import annotations
@@ -36,14 +39,15 @@ import numpy as np
 
 from contactflow.core.camera import Camera
 from contactflow.core.errors import FileFormatError, ValidationError, require
-from contactflow.core.transforms import pose_from_pos_quat
+from contactflow.core.transforms import make_pose, pose_from_pos_quat
+from contactflow.data.embodiments import get_embodiment
 from contactflow.data.episode import CameraStream, Episode, RobotTrack
 from contactflow.data.frames import ArrayFrames, VideoFrames
 from contactflow.data.readers.listing import ListedEpisodes
 
 AGIBOT_FPS = 30.0
 EMBODIMENT = "agibot_g1"
-"""Not registered (no public G1/A2D description is bundled): extraction reports ``unknown_embodiment``."""
+"""The registered gripper-only embodiment (``contactflow.data.embodiments.AGIBOT_G1``)."""
 PINHOLE_CAMERAS = ("head", "hand_left", "hand_right")
 JOINT_NAMES = tuple(f"left_joint_{i}" for i in range(7)) + tuple(f"right_joint_{i}" for i in range(7))
 """The 14 ``state/joint/position`` columns, named as in the LeRobot ports of AgiBot World."""
@@ -110,7 +114,9 @@ class AgiBotDataset(ListedEpisodes):
         root: the dataset root (holding ``observations/``, ``parameters/``, ``proprio_stats/``,
             ``task_info/``).
         arm: the arm whose gripper and end flange fill the single-gripper ``RobotTrack``
-            (``"right"`` or ``"left"``); both arms' joints are kept.
+            (``"right"`` or ``"left"``); both arms' joints are kept. ``ee_pose`` is that arm's
+            flange moved along its z axis by the ``agibot_g1`` embodiment's
+            ``extra["flange_tcp_offset"]`` (the TCP of the assumed gripper).
         gripper_closed_at: ``"max"`` reads ``state/effector/position`` 0 as open and 120 as closed,
             ``"min"`` the reverse (the card's direction is not confirmed here; docs/readers.md).
 
@@ -132,6 +138,7 @@ class AgiBotDataset(ListedEpisodes):
         if gripper_closed_at not in ("max", "min"):
             raise ValidationError("gripper_closed_at", "'max' or 'min'", repr(gripper_closed_at))
         self.arm, self.gripper_closed_at = arm, gripper_closed_at
+        self.flange_tcp = tuple(float(v) for v in get_embodiment(EMBODIMENT).extra["flange_tcp_offset"])
         pairs = []
         for h5 in (self.root / "proprio_stats").glob("*/*/proprio_stats.h5"):
             task, ep = h5.parent.parent.name, h5.parent.name
@@ -211,8 +218,9 @@ class AgiBotDataset(ListedEpisodes):
         if np.any(norms < 1e-6):
             raise ValidationError("state/end/orientation", "unit quaternions (x, y, z, w)",
                                   f"norm {norms.min():.3g} at step {int(norms.argmin())}", path)
-        ee_pose = np.stack([pose_from_pos_quat(p, q / np.linalg.norm(q))
-                            for p, q in zip(end_pos[:, a], end_quat[:, a])])
+        flange = np.stack([pose_from_pos_quat(p, q / np.linalg.norm(q))
+                           for p, q in zip(end_pos[:, a], end_quat[:, a])])
+        ee_pose = flange @ make_pose(translation=np.asarray(self.flange_tcp, np.float64))[None]
         robot = RobotTrack(EMBODIMENT, "", JOINT_NAMES, joints, state, np.eye(4), None, ee_pose)
         timestamps = None
         if stamps is not None and stamps.shape == (T,) and np.all(np.diff(stamps.astype(np.float64)) > 0):
@@ -224,6 +232,8 @@ class AgiBotDataset(ListedEpisodes):
         metadata = {"source": "agibot_world",
                     "agibot": {"task_id": task, "episode_id": ep, "arm": self.arm,
                                "gripper_closed_at": self.gripper_closed_at,
+                               "ee_pose": "state/end flange @ translate(flange_tcp_offset)",
+                               "flange_tcp_offset": list(self.flange_tcp),
                                "action_config": [{k: a_.get(k) for k in ("start_frame", "end_frame", "action_text",
                                                                          "skill")} for a_ in actions
                                                  if isinstance(a_, dict)],

@@ -20,7 +20,7 @@ from contactflow.extract.hough import HoughParams
 
 SKIP_REASONS = (
     "missing_calibration", "missing_depth", "invalid_depth", "no_robot", "unknown_embodiment",
-    "joint_mismatch", "gripper_never_closes", "no_candidates", "no_interaction", "empty_object_mask",
+    "joint_mismatch", "missing_ee_pose", "gripper_never_closes", "no_candidates", "no_interaction", "empty_object_mask",
     "empty_robot_mask", "too_many_dropped_frames", "rejected_by_interaction_filter", "no_contact",
 )
 """Codes recorded for an episode that produces no output (see docs/extract.md)."""

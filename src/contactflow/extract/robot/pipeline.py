@@ -566,6 +566,7 @@ def build_qc(inp: EpisodeInputs, masks: RobotMasks, scene: ObjectScene, track: C
     return {
         "episode_id": inp.episode.episode_id,
         "embodiment": inp.kin.spec.name,
+        "agent_masks": agent_mask_coverage(inp.kin.spec),
         "camera": inp.stream.name,
         "frames": inp.num_frames,
         "backends": backends.names(),
@@ -593,6 +594,18 @@ def build_qc(inp: EpisodeInputs, masks: RobotMasks, scene: ObjectScene, track: C
         "status": "done" if decision is None or decision.accepted else "rejected",
         "timings_s": {k: round(v, 5) for k, v in timings.items()},
     }
+
+
+GRIPPER_ONLY_NOTE = ("agent masks cover the gripper only: the embodiment is a gripper-only description driven by "
+                     "the recorded end pose, the arm is not rendered and not masked")
+
+
+def agent_mask_coverage(spec) -> dict:
+    """What the rendered agent masks of an embodiment cover (``"robot"`` or ``"gripper"``), with a
+    note when the arm is left out (a gripper-only, ee_pose-driven embodiment)."""
+    if spec.gripper_only:
+        return {"cover": "gripper", "note": GRIPPER_ONLY_NOTE}
+    return {"cover": "robot", "note": None}
 
 
 def extract_robot_episode(episode: Episode, config: RobotExtractionConfig | None = None,
