@@ -62,7 +62,7 @@ def register(subparsers) -> None:
     p.add_argument("--decode", default="direct", choices=DECODE_MODES,
                    help="how latents become frames (see ContactFlowWorldModel.imagine; default direct)")
     p.add_argument("--clip-name", help="name of the clip in OUT/pred, OUT/gt, OUT/masks (default "
-                                       "episode_<id>_start<start>)")
+                                       "episode_<id>_start<start>, '/' in the id as '_')")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--json", action="store_true")
     add_dataset_arguments(p)
@@ -151,7 +151,8 @@ def run(args) -> int:
         real = w["rgb"]
         for sub in ("pred", "gt", "masks"):
             (out / sub).mkdir(exist_ok=True)
-        clip = args.clip_name or f"episode_{episode.episode_id}_start{args.start}"
+        # one file per clip: ids with a folder separator (AgiBot World's <task>/<episode>) are flattened
+        clip = args.clip_name or f"episode_{str(episode.episode_id).replace('/', '_')}_start{args.start}"
         # frames 1..T-1: frame 0 is the given frame (the paper's protocol scores the imagined ones)
         write_video(out / "pred" / f"{clip}.mp4", video[1:], fps)
         write_video(out / "gt" / f"{clip}.mp4", real[1:], fps)
