@@ -27,6 +27,7 @@ def test_agibot_grasp_from_files_to_an_imagined_scored_clip(tmp_path, capsys, mo
     ext, run, im = tmp_path / "extract", tmp_path / "run", tmp_path / "imagine"
     main(["extract", "--dataset", data, "--out", str(ext), "--backends", "geometric", "--camera", "head",
           "--no-progress", "--allow-skips"])
+    assert "note (1 episode(s), e.g. 327/648649): agent masks cover the gripper only" in capsys.readouterr().out
     recs = _records(ext)
     rec = recs[TRUTH["episode"]]
     assert rec["status"] == "done" and rec["embodiment"] == "agibot_g1", rec

@@ -11,7 +11,6 @@ import pytest
 
 from contactflow.core.errors import FileFormatError, ValidationError
 from contactflow.data.readers import detect_format, open_dataset
-from contactflow.extract.robot.config import EpisodeSkipped
 from contactflow.extract.robot.kinematics import episode_kinematics
 
 ROOT = Path(__file__).resolve().parents[1] / "fixtures" / "upstream" / "agibot" / "agibot_world"
@@ -28,7 +27,8 @@ def ep():
 def test_detection_ids_lengths_and_language(ep):
     assert detect_format(ROOT) == "agibot"
     ds = open_dataset(ROOT)
-    assert ds.episode_ids == ["327/648642"] and ds.episode_length(0) == 8
+    assert ds.episode_ids == ["327/648642", "327/648649"] and ds.episode_length(0) == 8
+    assert ds.episode_length("327/648649") == 30
     assert ep.num_frames == 8 and ep.fps == 30.0
     np.testing.assert_allclose(ep.timestamps, np.arange(8) * 0.033333333, atol=1e-9)
     assert ep.language == "Pick up the red cube. The robot stands in front of a table with a red cube"
@@ -65,19 +65,24 @@ def test_head_depth_is_millimeters_to_meters(ep):
     assert ep.cameras["hand_left"].depth is None
 
 
-def test_robot_state_and_unregistered_embodiment(ep):
+def test_robot_state_and_the_gripper_only_embodiment(ep, tmp_path, monkeypatch):
+    """The episode without a grasp still reads; its robot is the registered gripper-only agibot_g1,
+    posed from the recorded end pose (ee_pose = the flange moved to the assumed TCP, 0.095 m along z)."""
+    monkeypatch.setenv("CONTACTFLOW_CACHE", str(tmp_path))
     r = ep.robot
     assert r.embodiment == "agibot_g1" and len(r.joint_names) == 14 and r.joint_names[7] == "right_joint_0"
     np.testing.assert_allclose(r.gripper_state, np.arange(8) / 7)  # right gripper 0 -> 120
-    np.testing.assert_allclose(r.ee_pose[7, :3, 3], [0.55, 0.0, 0.1])
-    # quaternion (x, y, z, w) = (0, sin 45, 0, cos 45): 90 degrees about y
+    # quaternion (x, y, z, w) = (0, sin 45, 0, cos 45): 90 degrees about y, flange z along world +x
     np.testing.assert_allclose(r.ee_pose[0, :3, :3], [[0, 0, 1], [0, 1, 0], [-1, 0, 0]], atol=1e-12)
+    np.testing.assert_allclose(r.ee_pose[7, :3, 3], [0.55 + 0.095, 0.0, 0.1])  # flange (0.55, 0, 0.1) + TCP
+    assert ep.metadata["agibot"]["flange_tcp_offset"] == [0.0, 0.0, 0.095]
     left = open_dataset(ROOT, arm="left", gripper_closed_at="min").load_episode(0)
     np.testing.assert_allclose(left.robot.gripper_state, np.ones(8))
-    np.testing.assert_allclose(left.robot.ee_pose[:, :3, 3], np.tile([0.5, 0.3, 0.3], (8, 1)))
-    with pytest.raises(EpisodeSkipped) as info:
-        episode_kinematics(r)
-    assert info.value.code == "unknown_embodiment" and "agibot_g1" in str(info.value)
+    # left quaternion (1, 0, 0, 0): 180 degrees about y, flange z down
+    np.testing.assert_allclose(left.robot.ee_pose[:, :3, 3], np.tile([0.5, 0.3, 0.3 - 0.095], (8, 1)), atol=1e-12)
+    kin = episode_kinematics(r)
+    assert kin.spec.gripper_only and sorted(kin.link_poses) == ["g1_gripper_base", "left_finger", "right_finger"]
+    np.testing.assert_allclose(kin.tcp, r.ee_pose, atol=1e-12)  # the spec's TCP is the recorded one
 
 
 def _copy(tmp_path) -> Path:

@@ -105,6 +105,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"  {item['status']} {item['id']}: {item['reason']}: {item['detail']}")
         if len(summary["items"]) > 50:
             print(f"  ... {len(summary['items']) - 50} more in {args.out}/manifest.jsonl")
+        for note, ids in summary.get("notes", {}).items():
+            print(f"  note ({len(ids)} episode(s), e.g. {ids[0]}): {note}")
         if "score" in summary:
             print(score_table(summary, args.backends))
     if summary["status"].get("failed", 0):

@@ -16,7 +16,6 @@ import numpy as np
 from contactflow.core.errors import ValidationError
 from contactflow.data import robot_descriptions
 
-
 DRIVEN_BY = ("joints", "ee_pose")
 """How an embodiment's description is posed per frame (``EmbodimentSpec.driven_by``)."""
 

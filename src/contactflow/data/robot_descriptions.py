@@ -1,4 +1,5 @@
-"""Robot descriptions built here from published dimensions: DROID's Franka Panda with a Robotiq 2F-85.
+"""Robot descriptions built here: DROID's Franka Panda with a Robotiq 2F-85 (published dimensions),
+and AgiBot World's G1 gripper (assumed dimensions, at the end of this docstring).
 
 Nothing is downloaded. The arm is ``pybullet_data``'s ``franka_panda/panda.urdf`` up to the
 ``panda_link8`` flange (its meshes, referenced by absolute path); the Franka hand is replaced by a
@@ -23,6 +24,21 @@ DROID-style setups report (``contactflow.data.readers.droid.ROBOTIQ_2F85_TCP_OFF
 The mounting angle about the flange axis is not published by DROID; the gripper is turned like
 the Franka hand (-45 degrees about z, fingers closing along the hand's y axis): an assumption.
 Housing and finger bodies are approximate boxes (for rendering the robot mask, not contact).
+
+AgiBot G1 gripper (``agibot_g1``, a gripper-only embodiment posed by the recorded end flange,
+``EmbodimentSpec.driven_by = "ee_pose"``). AgiBot publishes no description of the G1 / A2D or of
+its OmniPicker gripper (an adaptive gripper with one actuator), so everything here is ASSUMED:
+
+- a parallel two-finger gripper with prismatic fingers (the real one is a linkage);
+- stroke 120 mm (``AGIBOT_G1_STROKE``): the 0 .. 120 range of ``state/effector/position`` read as
+  millimeters, with 0 open and 120 closed (the AgiBot reader's default ``gripper_closed_at="max"``;
+  pad gap = (1 - value / 120) * 120 mm);
+- the housing (``AGIBOT_G1_HOUSING``, 60 x 160 x 70 mm) sits on the flange, gripper base = flange
+  frame, z from the flange toward the fingers, fingers closing along the flange y axis, no
+  rotation about z (the mounting angle is not published);
+- fingers 25 x 12 x 50 mm boxes (``AGIBOT_G1_FINGER``) below the housing; their inner faces are
+  the pads, at y = +-q with q = 0 (closed) .. 0.060 m (open) per finger;
+- TCP at the pad centres, 0.095 m along the flange z axis (``AGIBOT_G1_FLANGE_TCP``).
 """
 
 from __future__ import annotations
