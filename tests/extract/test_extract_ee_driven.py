@@ -87,6 +87,8 @@ def test_no_ee_pose_is_a_skip_and_bad_specs_are_refused():
         dataclasses.replace(AGIBOT_G1, driven_by="flange")
     with pytest.raises(ValidationError, match="ee_mount"):
         dataclasses.replace(AGIBOT_G1, ee_mount=((1.0, 0.0), (0.0, 1.0)))
+    with pytest.raises(ValidationError, match="rigid"):
+        dataclasses.replace(AGIBOT_G1, ee_mount=tuple(map(tuple, np.diag([2.0, 1.0, 1.0, 1.0]))))
     assert isinstance(PANDA, EmbodimentSpec) and not PANDA.gripper_only and PANDA.driven_by == "joints"
     np.testing.assert_allclose(PANDA.mount_matrix, np.eye(4))
 

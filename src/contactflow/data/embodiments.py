@@ -96,7 +96,7 @@ class GripperSpec:
 
 @dataclass(frozen=True)
 class EmbodimentSpec:
-    """A robot arm with its gripper.
+    """A robot arm with its gripper, or a gripper alone posed by the recorded end pose (``driven_by``).
 
     Attributes:
         name: registry key (``"panda"``, ``"kuka_wsg50"``).
@@ -138,7 +138,8 @@ class EmbodimentSpec:
                                   repr(self.driven_by))
         if self.driven_by == "ee_pose":
             m = np.asarray(self.ee_mount, np.float64)
-            if m.shape != (4, 4) or not np.isfinite(m).all() or not np.allclose(m[3], (0, 0, 0, 1)):
+            if m.shape != (4, 4) or not np.isfinite(m).all() or not np.allclose(m[3], (0, 0, 0, 1)) \
+                    or not np.allclose(m[:3, :3] @ m[:3, :3].T, np.eye(3), atol=1e-6):
                 raise ValidationError(f"EmbodimentSpec({self.name}).ee_mount", "a rigid 4x4 transform "
                                       "(nested tuples) for an ee_pose-driven embodiment", repr(self.ee_mount))
 
