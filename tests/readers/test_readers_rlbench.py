@@ -126,16 +126,17 @@ def test_masks_decode_to_the_object_handles(ep):
 
 def test_robot_state(ep):
     r = ep.robot
-    assert r.embodiment == "panda" and r.joint_names[-1] == "panda_finger_joint1"
-    assert r.joint_positions.shape == (6, 8)
+    assert r.embodiment == "panda" and r.joint_names[-2:] == ("panda_finger_joint1", "panda_finger_joint2")
+    assert r.joint_positions.shape == (6, 9)
     assert r.joint_positions[0, 3] == pytest.approx(-2.0) and r.joint_positions[0, 7] == pytest.approx(0.04)
+    assert r.joint_positions[0, 8] == pytest.approx(0.04)
     np.testing.assert_allclose(r.gripper_state, [0.0, 0.1, 0.2, 0.3, 0.4, 0.5], atol=1e-9)
     np.testing.assert_allclose(r.gripper_width, 0.08 * (1 - np.array([0.0, 0.1, 0.2, 0.3, 0.4, 0.5])), atol=1e-9)
     np.testing.assert_allclose(r.ee_pose[0, :3, 3], [0.30, 0.05, 1.05])
     np.testing.assert_allclose(r.ee_pose[0, :3, :3], np.diag([1.0, -1.0, -1.0]), atol=1e-12)
     assert ep.metadata["rlbench"]["base_pose_known"] is False
     spec = get_embodiment(r.embodiment)  # registered: extraction runs forward kinematics on it
-    assert set(spec.arm_joints) | {"panda_finger_joint1"} == set(r.joint_names)
+    assert set(spec.arm_joints) | set(spec.gripper.opening_joints) == set(r.joint_names)
 
 
 def test_missing_base_pose_warns_and_a_given_one_is_used():
@@ -251,3 +252,88 @@ def test_base_pose_flag_from_xyz_or_a_json_file_and_refused_for_other_formats(tm
     lerobot = Path(__file__).resolve().parents[1] / "fixtures" / "upstream" / "lerobot" / "lerobot_v30_plain"
     with pytest.raises(ValidationError, match="RLBench only"):
         open_from_args(lerobot, p.parse_args(["--base-pose", "0,0,0"]))
+
+
+# --- the grasp episode: a pybullet Panda picking a cube, written in RLBench's layout
+# (make_rlbench_grasp_fixture.py; the simulator's truth in fixture_truth.json / .npz)
+GRASP = ROOT.parent / "rlbench_grasp"
+GRASP_EP = GRASP / "pick_and_lift" / "variation0" / "episodes" / "episode0"
+
+
+@pytest.fixture(scope="module")
+def grasp():
+    truth = json.loads((GRASP / "fixture_truth.json").read_text())
+    ep = open_dataset(GRASP, base_pose=np.asarray(truth["T_world_base"])).load_episode(0)
+    return ep, truth, np.load(GRASP / "fixture_truth.npz")
+
+
+def test_grasp_pickle_written_with_numpy_2_names_only_allowed_globals():
+    recorded = []
+
+    class Recording(RLBenchUnpickler):
+        def find_class(self, module, name):
+            recorded.append((module, name))
+            return super().find_class(module, name)
+
+    with open(GRASP_EP / "low_dim_obs.pkl", "rb") as f:
+        Recording(f, GRASP_EP).load()
+    assert ("numpy._core.multiarray", "_reconstruct") in recorded and ("rlbench.demo", "Demo") in recorded
+    assert set(recorded) <= set(RLBENCH_ALLOWED) | {("numpy.dtypes", n) for m, n in recorded if m == "numpy.dtypes"}
+
+
+def test_grasp_both_finger_joints_are_read_as_stored(grasp):
+    """RLBench stores Panda_gripper_joint1 and 2; an off-center grasp leaves them centimeters apart, so the
+    second finger cannot be derived from the first (the URDF's mimic): both columns come from the file."""
+    ep, truth, _ = grasp
+    obs = load_rlbench_pickle(GRASP_EP / "low_dim_obs.pkl").state["_observations"]
+    stored = np.stack([o.state["gripper_joint_positions"] for o in obs])
+    r = ep.robot
+    # (pybullet lets a finger overshoot its 0.04 m limit by 1e-5 m; the reader clips to the stroke)
+    np.testing.assert_allclose(r.joint_positions[:, 7:9], np.clip(stored, 0, 0.04), atol=1e-12)
+    held = truth["contact_frames"]
+    assert np.abs(stored[held, 0] - stored[held, 1]).max() > 0.02  # the fingers really differ
+    np.testing.assert_allclose(r.gripper_width, np.clip(stored.sum(1), 0, 0.08), atol=1e-12)
+    # closed on the cube: the finger gap is the cube's width while it is held (not at the first and last touch)
+    np.testing.assert_allclose(r.gripper_width[held[1:-1]], truth["object_extents_m"][0], atol=0.002)
+    assert r.gripper_state[:10].max() < 0.05
+    # gripper_open is RLBench's rule on finger 1 alone (open amount > 0.9)
+    np.testing.assert_array_equal([o.state["gripper_open"] for o in obs], (stored[:, 0] / 0.04 > 0.9).astype(float))
+
+
+def test_grasp_joints_and_base_pose_put_the_urdf_tcp_on_the_stored_gripper_pose(grasp):
+    """Forward kinematics of the pybullet panda.urdf from the read joints, at the given base pose, gives
+    the stored gripper_matrix (the TCP) in RLBench's world: joint order and base offset are right."""
+    from contactflow.extract.robot.kinematics import episode_kinematics
+
+    ep, _, npz = grasp
+    kin = episode_kinematics(ep.robot)
+    err = np.linalg.norm(kin.tcp[:, :3, 3] - ep.robot.ee_pose[:, :3, 3], axis=1)
+    assert err.max() < 1e-3, err.max()
+    np.testing.assert_allclose(ep.robot.ee_pose, npz["T_world_tcp"], atol=1e-9)
+
+
+def test_grasp_cameras_see_the_cube_and_the_robot_where_the_truth_says(grasp):
+    ep, truth, npz = grasp
+    from contactflow.extract.robot.kinematics import episode_kinematics
+
+    kin = episode_kinematics(ep.robot)
+    robot_handles = {h for name, h in truth["cameras"]["front"]["handles_by_sim_label"].items()
+                     if name.startswith("robot/")}
+    for cam in ("front", "wrist"):
+        stream = ep.cameras[cam]
+        assert stream.camera.K[0, 2] == pytest.approx(47.5) and stream.camera.K[0, 0] > 0
+        for t in (0, 20):
+            camera = stream.camera if stream.poses is None else stream.camera.with_pose(stream.poses[t])
+            seg = np.asarray(stream.segmentation[t])
+            center = npz["T_world_object"][t][:3, 3]
+            uv, z = camera.project(camera.world_to_cam(center[None]))
+            r, c, inside = camera.pixel_of(uv)
+            assert inside[0] and seg[r[0], c[0]] == truth["object_handle"], (cam, t)
+            # the depth there is the cube's near surface: in front of its center by at most half a diagonal
+            d = float(np.asarray(stream.depth[t])[r[0], c[0]])
+            assert z[0] - 0.045 < d < z[0], (cam, t, d, z[0])
+        if cam == "front":  # the hand, placed by FK at the given base pose, is on robot pixels
+            hand = kin.link_poses["panda_hand"][20][:3, 3]
+            uv, _ = camera.project(camera.world_to_cam(hand[None]))
+            r, c, inside = camera.pixel_of(uv)
+            assert inside[0] and seg[r[0], c[0]] in robot_handles

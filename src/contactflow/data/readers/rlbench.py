@@ -65,7 +65,11 @@ EMBODIMENT = "panda"
 PANDA_OPEN_WIDTH = 0.08
 """CoppeliaSim Panda gripper: two prismatic finger joints of 0 .. 0.04 m each."""
 
-PANDA_JOINT_NAMES = tuple(f"panda_joint{i}" for i in range(1, 8)) + ("panda_finger_joint1",)
+PANDA_JOINT_NAMES = tuple(f"panda_joint{i}" for i in range(1, 8)) + ("panda_finger_joint1", "panda_finger_joint2")
+"""PyRep's ``Panda_joint1..7`` and ``Panda_gripper_joint1/2`` (the order RLBench stores them in) under
+the pybullet ``panda.urdf`` names. Both fingers are kept: they move independently (a grasp off the
+object's center leaves them centimeters apart), so deriving the second from the first (the URDF's
+mimic) would put one finger in the wrong place."""
 PYREP_TO_OPENCV = np.diag([-1.0, -1.0, 1.0, 1.0])
 """Right-multiplied onto PyRep's camera matrix: its x/y axes point against OpenCV's (fx, fy < 0)."""
 
@@ -296,11 +300,11 @@ class RLBenchDataset(ListedEpisodes):
         if fingers is not None:
             width = np.clip(fingers.sum(axis=1), 0.0, PANDA_OPEN_WIDTH)
             state = 1.0 - width / PANDA_OPEN_WIDTH
-            finger1 = np.clip(fingers[:, :1], 0.0, PANDA_OPEN_WIDTH / 2)
+            finger_q = np.clip(fingers, 0.0, PANDA_OPEN_WIDTH / 2)
         else:
             opened = field("gripper_open", (1,))[:, 0]
             state, width = 1.0 - np.clip(opened, 0, 1), None
-            finger1 = (np.clip(opened, 0, 1) * PANDA_OPEN_WIDTH / 2)[:, None]
+            finger_q = np.repeat((np.clip(opened, 0, 1) * PANDA_OPEN_WIDTH / 2)[:, None], 2, axis=1)
         matrix = field("gripper_matrix", (4, 4), required=False)
         if matrix is not None:
             ee_pose = matrix
@@ -312,7 +316,7 @@ class RLBenchDataset(ListedEpisodes):
             warnings.warn(f"{folder}: RLBench stores no robot base pose; the robot track uses the identity. "
                           "Give base_pose= (T_world_base of the Panda) for geometry from joints", stacklevel=2)
         robot = RobotTrack(EMBODIMENT, spec.resolve_path() if spec is not None else "", PANDA_JOINT_NAMES,
-                           np.concatenate([joints, finger1], axis=1), state,
+                           np.concatenate([joints, finger_q], axis=1), state,
                            np.eye(4) if self.base_pose is None else self.base_pose, width, ee_pose)
 
         miscs = [o.get("misc") or {} for o in obs]
