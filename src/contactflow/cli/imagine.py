@@ -33,6 +33,7 @@ from contactflow.core.errors import ValidationError
 from contactflow.core.io import load_flow
 from contactflow.core.video import write_video
 from contactflow.core.viz import overlay, side_by_side
+from contactflow.extract.robot.output import safe_name
 from contactflow.model.configuration_contactflow import DECODE_MODES
 from contactflow.model.predictor import ImagineSettings, load_world_model
 from contactflow.model.processor_contactflow import OutOfDistributionWarning
@@ -98,7 +99,7 @@ def run(args) -> int:
         frames = [args.start + i * stride for i in range(num_frames)]
         if frames[-1] < len(stream.rgb):
             real_src = np.stack([np.asarray(stream.rgb[t]) for t in frames])
-            if stream.segmentation is not None:
+            if stream.has_agent_labels:  # RLBench's unnamed handles say nothing about the robot: no masks
                 agent_src = np.stack([stream.agent_mask(t) for t in frames])
         flow = load_flow(args.flow) if args.flow else episode.ground_truth.get("contact_patch")
         embodiment = episode.robot.embodiment if episode.robot is not None else None
@@ -151,7 +152,9 @@ def run(args) -> int:
         real = w["rgb"]
         for sub in ("pred", "gt", "masks"):
             (out / sub).mkdir(exist_ok=True)
-        clip = args.clip_name or f"episode_{episode.episode_id}_start{args.start}"
+        # ids with folders in them (RLBench's <task>/variation<N>/episode<K>) become one file name, as the
+        # extraction's outputs: evaluate reads the clips directly under pred/ and gt/
+        clip = args.clip_name or f"episode_{safe_name(episode.episode_id)}_start{args.start}"
         # frames 1..T-1: frame 0 is the given frame (the paper's protocol scores the imagined ones)
         write_video(out / "pred" / f"{clip}.mp4", video[1:], fps)
         write_video(out / "gt" / f"{clip}.mp4", real[1:], fps)

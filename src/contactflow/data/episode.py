@@ -51,6 +51,13 @@ class CameraStream:
     def is_static(self) -> bool:
         return self.poses is None
 
+    @property
+    def has_agent_labels(self) -> bool:
+        """Whether the segmentation names the actor (a ``robot/`` or ``hand/`` label): a
+        segmentation of unnamed ids (RLBench's object handles) says nothing about the robot."""
+        return self.segmentation is not None and any(lab.startswith(AGENT_PREFIXES)
+                                                     for lab in self.segmentation_labels.values())
+
     def require_calibration(self, purpose: str = "3D geometry") -> Camera:
         """The camera, or ValidationError when it is only a nominal stand-in."""
         if not self.calibrated:

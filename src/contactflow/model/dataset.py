@@ -15,8 +15,9 @@ Every window is resized so that it covers (height, width) and center-cropped, wi
 intrinsics updated by ``Camera.resized`` / ``Camera.cropped`` so that the rasterized contact flow
 (``contactflow.core.raster.rasterize``) stays aligned with the pixels. Agent masks come from the
 segmentation (``CameraStream.agent_mask``); a pixel of the output is agent when any source pixel
-under it is. Agent masks come from the dataset's segmentation when it has one, else from the
-extraction's ``masks/<id>.agentmask.npz``; a source with neither is an error unless
+under it is. Agent masks come from the dataset's segmentation when it names the actor (``robot/``,
+``hand/`` labels), else from the extraction's ``masks/<id>.agentmask.npz`` (RLBench's masks are
+unnamed object handles: the extraction's render of the robot is used); a source with neither is an error unless
 ``no_agent_mask`` (then the loss is not masked, stated in the config).
 """
 
@@ -228,9 +229,11 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
 
     def _agent_masks(self, episode, stream, frames) -> np.ndarray | None:
         """(T, H_src, W_src) bool actor masks of the window at the source resolution (the processor
-        cuts them): segmentation, else extraction masks, None with ``no_agent_mask``, else an error."""
+        cuts them): a segmentation naming the actor, else extraction masks, else a segmentation
+        without actor labels (empty masks, said in the origin), None with ``no_agent_mask``, else an
+        error."""
         c = self.config
-        if stream.segmentation is not None:
+        if stream.has_agent_labels:
             self._mask_origin = "segmentation"
             return np.stack([stream.agent_mask(t) for t in frames])
         path = self._extraction_file(episode.episode_id, "masks") if c.flow_dir is not None else None
@@ -244,6 +247,9 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
                 raise ValidationError("agent masks", f"shape {want} (frames, camera {stream.name}'s height, width)",
                                       f"shape {masks.shape}", path)
             return np.stack([masks[t] for t in frames])
+        if stream.segmentation is not None:
+            self._mask_origin = "segmentation without robot/hand labels (empty masks)"
+            return np.stack([stream.agent_mask(t) for t in frames])
         if c.no_agent_mask:
             self._mask_origin = "none (--no-agent-mask: unmasked loss)"
             return None
