@@ -22,12 +22,16 @@ def _records(out):
     return [json.loads(line) for line in (out / "manifest.jsonl").read_text().splitlines() if line.strip()]
 
 
-@pytest.mark.parametrize("path", [LIBERO / "lift_demo.hdf5", DROID, LEROBOT / "lerobot_v30_plain",
-                                  LEROBOT / "lerobot_v21_plain", LEROBOT / "lerobot_v30_droid_port"])
-def test_info_opens_every_fixture_format(path, capsys):
-    assert main(["info", str(path), "--json"]) == 0
+@pytest.mark.parametrize("path, flags", [
+    (LIBERO / "lift_demo.hdf5", []), (DROID, []), (LEROBOT / "lerobot_v30_plain", []),
+    (LEROBOT / "lerobot_v21_plain", []), (LEROBOT / "lerobot_v30_droid_port", []),
+    (UPSTREAM / "rlds" / "libero_spatial_no_noops", ["--image-transform", "hflip"]),  # refused without it
+    (UPSTREAM / "rlds" / "droid_100", [])])
+def test_info_opens_every_fixture_format(path, flags, capsys):
+    assert main(["info", str(path), "--json", *flags]) == 0
     summary = json.loads(capsys.readouterr().out)
-    assert summary["episodes"] >= 1 and summary["reader"] in ("libero", "droid_raw", "lerobot", "droid_lerobot")
+    assert summary["episodes"] >= 1 and summary["reader"] in ("libero", "droid_raw", "lerobot", "droid_lerobot",
+                                                              "rlds_libero", "rlds_droid")
 
 
 @pytest.mark.slow  # ~40 s: extraction of 48 frames, 2 training steps, 2 sampling steps

@@ -226,6 +226,9 @@ def require_depth(episode, camera: str) -> None:
     elif episode.metadata.get("source") in ("lerobot", "droid_lerobot"):
         fix = ("depth: LeRobot holds RGB only; extract from the source recording (DROID raw --depth sgbm, "
                "LIBERO + depth planes), train with --flow-dir")
+    elif str(episode.metadata.get("source", "")).startswith("rlds"):
+        fix = ("depth: RLDS holds RGB only (no depth, no stereo pair); extract from the source recording (LIBERO "
+               "hdf5 + calibration depth planes, DROID raw --depth sgbm) and train on this dataset with --flow-dir")
     else:
         fix = ("a dataset with depth, or stereo recordings for --depth sgbm / foundationstereo "
                "(this camera has neither)")

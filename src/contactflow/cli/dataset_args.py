@@ -15,8 +15,10 @@ def add_dataset_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--format", default="auto", choices=FORMATS,
                    help="dataset format (default: detected from the files)")
     g.add_argument("--calibration", default=None,
-                   help="LIBERO: calibration JSON; DROID (raw or LeRobot port): intrinsics.json")
-    g.add_argument("--extrinsics", default=None, help="DROID: cam2base_extrinsics.json (replaces the recorded ones)")
+                   help="LIBERO (hdf5 or RLDS), LeRobot: calibration JSON; DROID (raw, LeRobot port or RLDS): "
+                        "intrinsics.json")
+    g.add_argument("--extrinsics", default=None, help="DROID: cam2base_extrinsics.json (replaces the recorded ones; "
+                                                       "the only extrinsics of DROID RLDS)")
     g.add_argument("--image-transform", default=None, choices=sorted(IMAGE_TRANSFORMS),
                    help="fix the dataset's image orientation (LIBERO ports rotated 180 degrees: hflip)")
     g.add_argument("--intrinsics-size", default=None, metavar="WxH",
@@ -25,7 +27,8 @@ def add_dataset_arguments(p: argparse.ArgumentParser) -> None:
                    help="DROID: the registered embodiment that recorded the data (default droid_panda_robotiq, "
                         "DROID's Franka + Robotiq 2F-85; 'panda' for a Franka hand)")
     g.add_argument("--base-pose", default=None, metavar="X,Y,Z|FILE",
-                   help="RLBench: the robot base in RLBench's world (its files do not store it): x,y,z in meters "
+                   help="RLBench, LIBERO RLDS: the robot base in the dataset's world (their files do not store it): "
+                        "x,y,z in meters "
                         "(base axes = world axes; --base-pose=-0.3,0,0.75 when x is negative) or a JSON file with "
                         "the 4x4 T_world_base")
 

@@ -25,11 +25,13 @@ from contactflow.data.readers.droid import (
 from contactflow.data.readers.libero import LiberoDataset, is_libero_file
 from contactflow.data.readers.oakink2 import OakInk2Dataset, is_oakink2_root
 from contactflow.data.readers.rlbench import RLBenchDataset, is_rlbench_root
+from contactflow.data.readers.rlds import READERS as RLDS_READERS
+from contactflow.data.readers.rlds import detect_rlds, find_rlds_root, rlds_libero_evidence
 from contactflow.data.readers.taco import TacoDataset, is_taco_root
 from contactflow.data.sidecar import read_json
 
 FORMATS = ("auto", "lerobot", "contactflow", "droid_lerobot", "droid_raw", "libero", "taco", "oakink2",
-           "rlbench", "agibot")
+           "rlbench", "agibot", "rlds_libero", "rlds_droid", "rlds")
 """``contactflow`` is a LeRobot v3.0 dataset with our sidecars (read by the same class)."""
 
 HUMAN_FORMATS = ("taco", "oakink2")
@@ -46,7 +48,9 @@ def detect_format(path: str | Path) -> str:
     and ``Allocentric_Camera_Parameters/`` is TACO; one with ``anno_preview/*.pkl`` is OakInk2; one
     holding ``[<task>/]variation<N>/episodes/episode<K>/low_dim_obs.pkl`` (or that file itself) is
     RLBench; one with ``observations/`` and ``proprio_stats/<task>/<episode>/proprio_stats.h5`` is
-    AgiBot World.
+    AgiBot World; a TFDS prepared folder (``features.json`` + ``dataset_info.json``, itself or in a
+    version subfolder) is RLDS: ``rlds_droid`` / ``rlds_libero`` when its features are DROID's /
+    OpenVLA's LIBERO ones, else ``rlds``.
     """
     path = Path(path)
     if not path.exists():
@@ -62,6 +66,9 @@ def detect_format(path: str | Path) -> str:
         return "contactflow" if (path / "contactflow" / "dataset.json").is_file() else "lerobot"
     if (path / "trajectory.h5").is_file():
         return "droid_raw"
+    rlds = detect_rlds(path)
+    if rlds is not None:
+        return rlds
     if is_taco_root(path):
         return "taco"
     if is_oakink2_root(path):
@@ -78,7 +85,8 @@ def detect_format(path: str | Path) -> str:
     raise FileFormatError(path, "not a recognized dataset folder (LeRobot meta/info.json, DROID "
                                 "trajectory.h5 + metadata_<id>.json, LIBERO .hdf5 files, TACO Hand_Poses/ + "
                                 "Allocentric_Camera_Parameters/, OakInk2 anno_preview/, RLBench variation<N>/episodes/"
-                                "episode<K>/low_dim_obs.pkl, or AgiBot World observations/ + proprio_stats/)")
+                                "episode<K>/low_dim_obs.pkl, AgiBot World observations/ + proprio_stats/, "
+                                "or RLDS <name>/<version>/features.json + dataset_info.json)")
 
 
 IMAGE_TRANSFORMS = {"none": lambda a: a, "vflip": lambda a: a[::-1], "hflip": lambda a: a[:, ::-1],
@@ -91,6 +99,12 @@ LIBERO_PORT_FIX = ("--image-transform hflip (image_transform='hflip') for a port
                    "from robosuite's, i.e. mirrored against its camera model), or --image-transform none for one "
                    "written upright in robosuite's camera convention; nothing in the files says which "
                    "(docs/readers.md, LIBERO ports)")
+
+
+RLDS_LIBERO_FIX = ("--image-transform hflip (image_transform='hflip') for OpenVLA's regenerated LIBERO RLDS "
+                   "(libero_*_no_noops: images stored rotated 180 degrees from robosuite's, i.e. mirrored against "
+                   "its camera model), or --image-transform none for LIBERO RLDS written upright in robosuite's "
+                   "camera convention; nothing in the files says which (docs/readers.md, RLDS)")
 
 
 def libero_port_evidence(path: str | Path) -> str | None:
@@ -135,15 +149,17 @@ def open_dataset(path: str | Path, format: str | None = "auto", *, calibration=N
         image_transform: one of ``IMAGE_TRANSFORMS`` applied to every frame (e.g. ``"hflip"`` for
             LIBERO ports rotated by 180 degrees, docs/readers.md); None / ``"none"`` keeps them.
             A LeRobot dataset that looks like a LIBERO port (``libero_port_evidence``) needs it
-            given (``"hflip"`` or ``"none"``): None raises a ValidationError naming both.
+            given (``"hflip"`` or ``"none"``): None raises a ValidationError naming both; so does
+            an RLDS dataset of LIBERO (``rlds.rlds_libero_evidence``).
         **options: further reader options: for DROID ``config=DroidConfig(...)``; for LIBERO
             ``open_width=``; for TACO ``triplets=``, ``object_model_dir=``; for RLBench ``base_pose=``,
-            ``fps=``; for AgiBot World ``arm=``, ``gripper_closed_at=``.
+            ``fps=``; for AgiBot World ``arm=``, ``gripper_closed_at=``; for RLDS ``split=``, ``fps=``
+            (``rlds``), ``base_pose=`` (``rlds_libero``), ``config=DroidConfig(...)`` (``rlds_droid``).
 
     Returns:
         ``LeRobotDataset``, ``DroidLeRobotDataset``, ``DroidRawDataset``, ``LiberoDataset``,
-        ``TacoDataset``, ``OakInk2Dataset`` (one episode per camera view), ``RLBenchDataset`` or
-        ``AgiBotDataset``
+        ``TacoDataset``, ``OakInk2Dataset`` (one episode per camera view), ``RLBenchDataset``,
+        ``AgiBotDataset`` or ``RldsDataset`` / ``RldsLiberoDataset`` / ``RldsDroidDataset``
         (wrapped in ``TransformedDataset`` when ``image_transform`` is given). Every reader has
         ``len``, ``episode_ids`` and ``load_episode``; ``episode_length(ds, key)`` gives a
         length without decoding frames.
@@ -161,9 +177,16 @@ def open_dataset(path: str | Path, format: str | None = "auto", *, calibration=N
             raise ValidationError("image_transform (--image-transform)", LIBERO_PORT_FIX,
                                   f"none given, and the dataset looks like a LIBERO port ({evidence})",
                                   Path(path) / "meta" / "info.json")
+    if fmt in ("rlds", "rlds_libero") and image_transform is None:
+        evidence = rlds_libero_evidence(path)
+        if evidence:
+            root = find_rlds_root(path)
+            raise ValidationError("image_transform (--image-transform)", RLDS_LIBERO_FIX,
+                                  f"none given, and the dataset is a LIBERO RLDS ({evidence})",
+                                  (root or Path(path)) / "features.json")
     droid = {k: v for k, v in (("intrinsics_size", intrinsics_size), ("embodiment", embodiment)) if v is not None}
     if droid:
-        if fmt not in ("droid_lerobot", "droid_raw"):
+        if fmt not in ("droid_lerobot", "droid_raw", "rlds_droid"):
             raise ValidationError(f"{', '.join(sorted(droid))}", f"none for a {fmt} dataset (DROID only)",
                                   repr(droid), path)
         if "intrinsics_size" in droid:
@@ -171,8 +194,9 @@ def open_dataset(path: str | Path, format: str | None = "auto", *, calibration=N
         config = options.pop("config", None) or DroidConfig()
         options["config"] = dataclasses.replace(config, **droid)
     if "base_pose" in options:
-        if fmt != "rlbench":
-            raise ValidationError("base_pose (--base-pose)", f"none for a {fmt} dataset (RLBench only)",
+        if fmt not in ("rlbench", "rlds_libero"):
+            raise ValidationError("base_pose (--base-pose)", f"none for a {fmt} dataset (RLBench and LIBERO "
+                                  "RLDS only)",
                                   "a base pose", path)
         options["base_pose"] = parse_base_pose(options["base_pose"])
     ds = _open(path, fmt, calibration, extrinsics, options)
@@ -180,7 +204,7 @@ def open_dataset(path: str | Path, format: str | None = "auto", *, calibration=N
 
 
 def _open(path, fmt: str, calibration, extrinsics, options: dict):
-    if fmt in ("droid_lerobot", "droid_raw") and (calibration is not None or extrinsics is not None):
+    if fmt in ("droid_lerobot", "droid_raw", "rlds_droid") and (calibration is not None or extrinsics is not None):
         config = options.pop("config", None) or DroidConfig()
         options["config"] = dataclasses.replace(
             config, intrinsics_path=calibration if calibration is not None else config.intrinsics_path,
@@ -188,9 +212,9 @@ def _open(path, fmt: str, calibration, extrinsics, options: dict):
     elif extrinsics is not None:
         raise ValidationError("extrinsics", f"none for a {fmt} dataset (DROID only)", repr(str(extrinsics)))
     elif calibration is not None:
-        if fmt not in ("libero", "lerobot"):
+        if fmt not in ("libero", "lerobot", "rlds", "rlds_libero"):
             raise ValidationError("calibration", f"none for a {fmt} dataset (it carries its own calibration; "
-                                                 "--calibration is for LIBERO, LeRobot and DROID)",
+                                                 "--calibration is for LIBERO, LeRobot, RLDS and DROID)",
                                   repr(str(calibration)))
         options["calibration"] = calibration
     if fmt in ("lerobot", "contactflow"):
@@ -211,6 +235,8 @@ def _open(path, fmt: str, calibration, extrinsics, options: dict):
         return RLBenchDataset(path, **options)
     if fmt == "agibot":
         return AgiBotDataset(path, **options)
+    if fmt in RLDS_READERS:
+        return RLDS_READERS[fmt](path, **options)
     return LiberoDataset(path, **options)
 
 
