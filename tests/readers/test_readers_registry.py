@@ -60,6 +60,8 @@ def test_unknown_inputs_and_formats_raise(tmp_path):
     with pytest.raises(FileFormatError, match="not found"):
         open_dataset(tmp_path / "missing")
     with pytest.raises(ValidationError, match="format"):
+        open_dataset(tmp_path, format="tfrecord")
+    with pytest.raises(FileFormatError, match="not an RLDS dataset folder"):  # a format that is not this one
         open_dataset(tmp_path, format="rlds")
 
 

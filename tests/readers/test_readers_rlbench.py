@@ -249,5 +249,5 @@ def test_base_pose_flag_from_xyz_or_a_json_file_and_refused_for_other_formats(tm
         with pytest.raises(ValidationError, match="base_pose"):
             parse_base_pose(bad)
     lerobot = Path(__file__).resolve().parents[1] / "fixtures" / "upstream" / "lerobot" / "lerobot_v30_plain"
-    with pytest.raises(ValidationError, match="RLBench only"):
+    with pytest.raises(ValidationError, match="RLBench and LIBERO RLDS only"):
         open_from_args(lerobot, p.parse_args(["--base-pose", "0,0,0"]))

@@ -126,7 +126,7 @@ def crc32c(data: bytes) -> int:
     side by side; CRC registers are linear, so they are chained with the "n zero bytes" operator.
     About 30 MB/s on one core (pure Python table lookups: about 3 MB/s)."""
     buf = np.frombuffer(data, np.uint8)
-    lane = 1024 if len(buf) >= 1 << 16 else 64
+    lane = 1 << min(10, max(6, int(np.log2(max(len(buf), 1)) / 2)))  # ~sqrt(size): few numpy steps, few lanes
     n = len(buf) // lane
     c = 0xFFFFFFFF
     rest = buf
