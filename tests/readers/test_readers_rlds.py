@@ -321,6 +321,16 @@ def test_shard_lengths_that_disagree_with_the_file_are_an_error(tmp_path):
     assert len(ds) == 3
     with pytest.raises(FileFormatError, match=r"expected 3 records \(dataset_info.json shardLengths\), found 2"):
         ds.load_episode(0)
+    shard = next((root / "1.0.0").glob("*.tfrecord-*"))  # another file name template, as TFDS allows
+    shard.rename(root / "1.0.0" / "libero_spatial_no_noops-train.tfrecord-00000")
+    info["splits"][0].update(shardLengths=["2"], filepathTemplate="{DATASET}-{SPLIT}.{FILEFORMAT}-{SHARD_INDEX}")
+    info_path.write_text(json.dumps(info))
+    assert open_dataset(root, image_transform="hflip").load_episode(1).num_frames == 12
+    info["splits"][0].update(shardLengths=["1", "1"])
+    info_path.write_text(json.dumps(info))
+    with pytest.raises(FileFormatError, match="tfrecord-00001: TFRecord shard of split 'train' listed in "
+                                              "dataset_info.json not found"):
+        open_dataset(root, image_transform="hflip")
 
 
 def _edit_features(root, edit):

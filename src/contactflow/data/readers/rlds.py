@@ -441,6 +441,13 @@ class _Shard:
     records: int | None
 
 
+def _shard_name(template: str, dataset: str, split: str, index: int, count: int) -> str:
+    """A shard's file name from ``dataset_info.json``'s ``filepathTemplate`` (TFDS ``ShardedFileTemplate``)."""
+    return (template.replace("{DATASET}", dataset).replace("{SPLIT}", split).replace("{FILEFORMAT}", "tfrecord")
+            .replace("{SHARD_X_OF_Y}", f"{index:05d}-of-{count:05d}").replace("{SHARD_INDEX}", f"{index:05d}")
+            .replace("{NUM_SHARDS}", f"{count:05d}"))
+
+
 class RldsDataset(ListedEpisodes):
     """An RLDS (TFDS TFRecord) dataset, one episode per record: RGB cameras, language, steps.
 
@@ -526,8 +533,9 @@ class RldsDataset(ListedEpisodes):
             if split is not None and name != split:
                 continue
             lengths = [int(n) for n in s.get("shardLengths") or []]
+            template = str(s.get("filepathTemplate") or "{DATASET}-{SPLIT}.{FILEFORMAT}-{SHARD_X_OF_Y}")
             if lengths:
-                files = [self.root / f"{self.name}-{name}.tfrecord-{i:05d}-of-{len(lengths):05d}"
+                files = [self.root / _shard_name(template, self.name, name, i, len(lengths))
                          for i in range(len(lengths))]
             else:  # older dataset_info.json: no shard lengths; count the records from the headers
                 files = sorted(self.root.glob(f"{self.name}-{name}.tfrecord-*"))
