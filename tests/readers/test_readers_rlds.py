@@ -110,6 +110,8 @@ def test_features_json_is_flattened_to_the_record_keys():
 def test_libero_rlds_is_detected_and_refused_without_the_image_transform():
     for path in (LIBERO_RLDS, LIBERO_RLDS / "1.0.0"):
         assert detect_format(path) == "rlds_libero"
+    with pytest.raises(FileFormatError, match="an RLDS shard: give its folder"):
+        detect_format(RLDS / SHARD.format("libero_spatial_no_noops"))
     for fmt in ("auto", "rlds", "rlds_libero"):  # forcing the generic reader does not skip the question
         with pytest.raises(ValidationError, match="--image-transform hflip") as exc:
             open_dataset(LIBERO_RLDS, format=fmt)

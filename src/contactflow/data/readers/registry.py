@@ -58,6 +58,9 @@ def detect_format(path: str | Path) -> str:
     if path.is_file():
         if is_libero_file(path):
             return "libero"
+        if ".tfrecord" in path.name:
+            raise FileFormatError(path, "an RLDS shard: give its folder (<name>/<version>/ with features.json and "
+                                        "dataset_info.json)")
         raise FileFormatError(path, "not a recognized dataset file (expected a LIBERO .hdf5)")
     info = path / "meta" / "info.json"
     if info.is_file():
