@@ -465,6 +465,7 @@ class RldsDataset(ListedEpisodes):
 
     kind = "rlds"
     required: tuple[str, ...] = ()
+    default_fps: float | None = None
 
     def __init__(self, path: str | Path, split: str | None = None, fps: float | None = None,
                  calibration=None):
@@ -507,8 +508,6 @@ class RldsDataset(ListedEpisodes):
         if calibration is not None:
             self.calibration = read_calibration(calibration)
             self.calibration_source = calibration if isinstance(calibration, (str, Path)) else "calibration"
-
-    default_fps: float | None = None
 
     def _check_features(self) -> None:
         """Subclasses: the shapes and dtypes their mapping needs (errors name features.json)."""
