@@ -150,3 +150,46 @@ def test_droid_rlds_with_flows_extracted_from_the_raw_recording_to_an_imagined_s
     assert main(["evaluate", "--pred", str(im / "pred"), "--gt", str(im / "gt"), "--metrics", "psnr,ssim",
                  "--out", str(tmp_path / "scores.json")]) == 0
     _scores(tmp_path / "scores.json")
+
+
+PORT = UPSTREAM / "lerobot" / "lerobot_v30_droid_port"
+PORT_INPUTS = UPSTREAM / "lerobot" / "droid_port_inputs"  # stand-ins: make_droid_port_inputs.py there
+
+
+@pytest.mark.slow  # ~60 s under load: 2 training steps, 2 sampling steps
+def test_droid_lerobot_port_with_flows_from_a_flow_dir_to_an_imagined_scored_clip(tmp_path, capsys):
+    """The port has per-episode extrinsics but no intrinsics, depth or robot masks: the flows (the known
+    track of the fixture's white square) come with DROID's intrinsics.json, and must match each
+    episode's camera, pose included."""
+    data, opts = str(PORT), ["--calibration", str(PORT_INPUTS / "intrinsics.json")]
+    flows = [PORT_INPUTS / "flows" / f"episode_00000{i}.cflow.safetensors" for i in (0, 1)]
+    run, im = tmp_path / "run", tmp_path / "imagine"
+    assert main(["extract", "--dataset", data, *opts, "--camera", "exterior_1_left", "--out", str(tmp_path / "x"),
+                 "--no-progress"]) == 3
+    assert {r["reason"] for r in _records(tmp_path / "x")} == {"missing_depth"}
+    assert main(["train", "tiny", "--data", data, *opts, "--flow-dir", str(PORT_INPUTS), "--no-agent-mask",
+                 "--max-steps", "2", "--batch-size", "1", "--output", str(run), "--set", "data.camera=exterior_1_left",
+                 "--set", "data.num_frames=9", "--set", "data.frame_stride=1", "--set", "data.window_stride=4",
+                 "--json"]) == 0
+    assert "clips 9x64x64, frame stride 1 (15 fps -> 15 fps), 2 windows from 2 episodes" in capsys.readouterr().out
+    common = ["--model", str(run / "final"), "--first-frame", data, *opts, "--episode", "1", "--camera",
+              "exterior_1_left", "--frames", "9", "--steps", "2"]
+    # episode 0's flow is in episode 0's camera pose (the port's extrinsics differ per episode): refused
+    assert main(["imagine", *common, "--flow", str(flows[0]), "--out", str(tmp_path / "im0")]) != 0
+    assert "another camera" in capsys.readouterr().err
+    assert main(["imagine", *common, "--flow", str(flows[1]), "--out", str(im), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert info["source_size"] == [160, 90]
+    # the flow's points, through the clip's camera (160x90 covered to 64x64), land on the white square
+    flow, gt = load_flow(flows[1]), read_video(info["gt"])
+    plan = ResizePlan.cover(160, 90, 64, 64)
+    cam = plan.camera(flow.camera)
+    for t in range(1, 9):
+        uv, _ = cam.project(flow.frame_points(t)[:, :3].astype(np.float64))
+        u, v = np.round(uv).astype(int).T
+        inside = (u >= 0) & (u < 64) & (v >= 0) & (v < 64)
+        assert inside.sum() > 20, t
+        assert np.median(gt[t - 1][v[inside], u[inside]].mean(axis=1)) > 180, t  # white (250), not the grey 100
+    assert main(["evaluate", "--pred", str(im / "pred"), "--gt", str(im / "gt"), "--metrics", "psnr,ssim",
+                 "--out", str(tmp_path / "scores.json")]) == 0
+    _scores(tmp_path / "scores.json")
