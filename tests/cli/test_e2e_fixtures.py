@@ -144,8 +144,9 @@ def test_lerobot_flows_from_a_flow_dir_need_the_camera_they_were_made_with(tmp_p
 
 
 @pytest.mark.slow  # ~8 s with the imports: 2 training steps, 2 sampling steps
-def test_lerobot_written_dataset_with_flows_from_a_flow_dir_to_an_imagined_scored_clip(tmp_path, capsys):
-    data, cal = str(LEROBOT / "lerobot_v30_plain"), str(USER / "calibration.json")
+@pytest.mark.parametrize("version", ["lerobot_v30_plain", "lerobot_v21_plain"])  # same frames, both layouts
+def test_lerobot_written_dataset_with_flows_from_a_flow_dir_to_an_imagined_scored_clip(version, tmp_path, capsys):
+    data, cal = str(LEROBOT / version), str(USER / "calibration.json")
     flow1 = str(USER / "flows" / "episode_000001.cflow.safetensors")
     run, im = tmp_path / "run", tmp_path / "imagine"
     assert main(["train", "tiny", "--data", data, "--calibration", cal, "--flow-dir", str(USER), "--no-agent-mask",
