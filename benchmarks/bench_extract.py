@@ -55,6 +55,12 @@ def _raycast_render_seconds(ep, frames) -> float:
     return time.perf_counter() - t0
 
 
+def _timed(fn) -> float:
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
+
+
 def run(quick: bool = False) -> list[dict]:
     from contactflow.extract.robot import RobotBackends, RobotExtractionConfig, extract_robot_episode
     from contactflow.extract.robot.kinematics import episode_kinematics
@@ -90,6 +96,15 @@ def run(quick: bool = False) -> list[dict]:
                 dk = time.perf_counter() - t0
                 out.append(result(f"extract[{ep.robot.embodiment},kinematics_only] frames/s/core", T / dk, "frames/s",
                                   "pipeline (oracle_masks)", T / dt, "the no-perception baseline"))
+            if preset != "oracle_pose":  # the mask cleaning's cost: the same episode without it, same run
+                import dataclasses
+
+                off = dataclasses.replace(cfg, mask_cleaning=None, refit_object_box=False)
+                d_off = min(_timed(lambda: extract_robot_episode(ep, off, RobotBackends.preset(preset, ep)))
+                            for _ in range(1 if quick else 2))
+                out.append(result(f"{name} frames/s/core with mask cleaning", T / dt, "frames/s",
+                                  "the same pipeline without mask cleaning", T / d_off,
+                                  "extract.robot.depth_filter: support / depth-edge rejection, smoothing, box refit"))
             for stage, sec in sorted(timings.items()):
                 if stage in ("5_render_robot",) or sec <= 0:
                     continue

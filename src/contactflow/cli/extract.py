@@ -60,6 +60,9 @@ def register(subparsers) -> None:
                    help="skip an episode as invalid_depth when more than this fraction of its reference frame's "
                         "depth is unknown (default 0.5; stereo leaves textureless surfaces and the leftmost "
                         "max-disparity columns unknown)")
+    p.add_argument("--no-mask-cleaning", action="store_true",
+                   help="use the object masks' points as they are (default: drop pixels on the support or behind "
+                        "a depth edge, smooth the depth within the object, refit the object's box; docs/extract.md)")
     h = p.add_argument_group("human demonstrations (docs/human.md)")
     h.add_argument("--pipeline", default="auto", choices=("auto", "robot", "human"),
                    help="auto: human for TACO / OakInk2 datasets, robot otherwise")
@@ -76,8 +79,12 @@ def run(args: argparse.Namespace) -> int:
 
     if args.max_invalid_depth is not None and not 0.0 <= args.max_invalid_depth <= 1.0:
         raise ValidationError("--max-invalid-depth", "a fraction in [0, 1]", repr(args.max_invalid_depth))
-    robot_cfg = RobotExtractionConfig(camera=args.camera) if args.max_invalid_depth is None else \
-        RobotExtractionConfig(camera=args.camera, max_invalid_depth=args.max_invalid_depth)
+    robot_kw = {"camera": args.camera}
+    if args.max_invalid_depth is not None:
+        robot_kw["max_invalid_depth"] = args.max_invalid_depth
+    if args.no_mask_cleaning:
+        robot_kw.update(mask_cleaning=None, refit_object_box=False)
+    robot_cfg = RobotExtractionConfig(**robot_kw)
     job = ExtractJob(args.dataset, args.out, args.backends, robot_cfg,
                      args.score, args.nouns, options_from_args(args), args.depth, args.depth_weights,
                      baselines=not args.no_baselines, noise=parse_noise(args.noise), limit=args.limit,

@@ -17,6 +17,7 @@ from contactflow.backends.protocols import Detector3D, InteractionFilter, NounEx
 from contactflow.core.confidence import ConfidenceParams
 from contactflow.core.errors import ContactFlowError, ValidationError
 from contactflow.extract.hough import HoughParams
+from contactflow.extract.robot.depth_filter import MaskCleaning
 
 SKIP_REASONS = (
     "missing_calibration", "missing_depth", "invalid_depth", "no_robot", "unknown_embodiment",
@@ -83,6 +84,11 @@ class RobotExtractionConfig:
             unobserved, not only when fewer than ``min_front_points`` are observed.
         mask_erode_px: per-frame object masks are eroded by this much before their points are
             used (edge pixels mix the object with the background behind it).
+        mask_cleaning: every object mask's points (reference and per frame, any backend set) are
+            cleaned before use: pixels on the support or behind a depth edge dropped, depth
+            smoothed within the object (``extract.robot.depth_filter``); None: used as they are.
+        refit_object_box: the interacting object's box is refitted to its cleaned reference
+            points (bottom kept) unless an object-pose oracle gives it.
         self_calibration_rounds: rounds of correcting the camera rotation and the joint-signal
             time offset from the detected robot masks (0: trust the calibration and the clocks).
         sync_search_frames: time offsets tried, +- frames.
@@ -115,6 +121,8 @@ class RobotExtractionConfig:
     open_contact: bool = True
     front_box_rule: bool = True
     mask_erode_px: int = 1
+    mask_cleaning: MaskCleaning | None = field(default_factory=MaskCleaning)
+    refit_object_box: bool = True
     self_calibration_rounds: int = 2
     sync_search_frames: int = 1
     sync_min_gain: float = 0.01

@@ -41,6 +41,7 @@ from contactflow.extract.robot.config import EpisodeSkipped, RobotBackends, Robo
 from contactflow.extract.robot.contact import (
     FingerGeometry,
 )
+from contactflow.extract.robot.depth_filter import clean_object_points, refit_object_box
 from contactflow.extract.robot.frame_contact import finger_contact_frame, flow_from_frame_points, wrist_moved
 from contactflow.extract.robot.kinematics import EpisodeKinematics, episode_kinematics
 from contactflow.extract.robot.render import RobotMeshes, align_to_mask, shift_image
@@ -352,6 +353,11 @@ def find_object(inp: EpisodeInputs, masks: RobotMasks, backends: RobotBackends, 
             next((n for n in nouns if n.split()[-1] in label), nouns[-1]))
     with timer("4_object"):
         obj_mask = np.asarray(backends.object_segmenter.segment(obs_ref, noun, inter.box), bool) & ~robot_ref
+        if cfg.mask_cleaning is not None:
+            cleaned = clean_object_points(hidden_obs, obj_mask, hide, cfg.mask_cleaning)
+            hidden_obs, obj_mask = cleaned.obs, cleaned.mask
+            if cfg.refit_object_box and backends.object_pose is None:
+                inter = dataclasses.replace(inter, box=refit_object_box(inter.box, hidden_obs, obj_mask))
         model_ref = object_model_from_observation(hidden_obs, obj_mask, inter.box)
     return ObjectScene(nouns, boxes, inter, noun, model_ref)
 
@@ -436,6 +442,9 @@ def _object_now(inp: EpisodeInputs, masks: RobotMasks, scene: ObjectScene, backe
         mask_c = np.asarray(backends.object_segmenter.segment(obs_t, scene.noun, carried_box), bool)
         if (mask_c & ~robot_t).sum() > (mask_t & ~robot_t).sum():
             mask_t, box_t = mask_c, carried_box
+    if cfg.mask_cleaning is not None:
+        cleaned = clean_object_points(obs_t, mask_t & ~robot_t, robot_t, cfg.mask_cleaning)
+        obs_t, mask_t = cleaned.obs, cleaned.mask
     if not closed and pose is None:
         # open gripper: the object may have been pushed away from the reference box; take the
         # box of what is observed under the mask now

@@ -1,0 +1,240 @@
+"""Cleaning an object mask's points before the pipeline uses them (robustness to sensor noise).
+
+A segmenter's mask bleeds past the object's silhouette (boundary flips, a dilated mask, mixed
+pixels), and those pixels see what is behind or under the object: the support it stands on next
+to its base, or a background far behind its top edge. Stereo depth adds independent noise to
+every pixel (disparity noise: about 2-3 mm at 0.8 m for a 9.5 cm baseline at 320x240). Both
+bloat the object's box and scatter its points, and the box is what the back finger's contact
+lands on.
+
+:func:`clean_object_points` works on the mask's pixels only (the rest of the frame is left as
+it is) and reads nothing but the frame's depth, the mask, the robot mask and the calibration:
+
+1. **Support rejection**: a mask pixel whose world height is within ``support_clearance`` of the
+   lowest non-object, non-robot surface within ``support_radius_px`` pixels lies on that
+   surface (the table beside the object's base, or below a carried object), not on the object.
+2. **Depth-edge rejection**: a mask pixel deeper by more than ``edge_jump`` than the nearest
+   non-robot pixel within ``edge_radius_px`` pixels lies on the far side of a depth
+   discontinuity (a flip or a mixed pixel behind the object's edge). Robot pixels (dilated by
+   one pixel) do not count as the near side: the object next to a finger in front of it stays.
+3. **Smoothing**: the kept pixels' depth is replaced by the mean depth of the kept pixels within
+   ``smooth_radius_px`` that are within ``smooth_tolerance`` of it (a box-window bilateral
+   filter restricted to the object), which divides independent per-pixel noise by up to the
+   window's side length; on a clean planar surface it changes nothing.
+
+:func:`refit_object_box` fits the object's upright box to the cleaned points, keeping the
+detector's floor (the box bottom).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.ndimage import binary_dilation, minimum_filter, uniform_filter
+
+from contactflow.backends.protocols import Box3D, FrameObservation
+from contactflow.core.errors import ValidationError
+from contactflow.geometry.meshes import fit_box
+
+
+@dataclass(frozen=True)
+class MaskCleaning:
+    """Parameters of :func:`clean_object_points` (see the module docstring); a radius or a
+    threshold of 0 turns its step off.
+
+    Attributes:
+        support_radius_px: window radius in which the support surface is looked for, pixels.
+        support_clearance: mask points less than this above the lowest surrounding surface are
+            dropped, meters.
+        edge_radius_px: window radius of the depth-discontinuity test, pixels.
+        edge_jump: mask pixels this much deeper than the nearest non-robot pixel in the window are
+            dropped, meters.
+        smooth_radius_px: window radius of the depth smoothing, pixels.
+        smooth_tolerance: only kept pixels within this depth of the pixel are averaged, meters.
+        min_kept: when fewer pixels than this would remain, the mask is left as it was.
+    """
+
+    support_radius_px: int = 4
+    support_clearance: float = 0.004
+    edge_radius_px: int = 3
+    edge_jump: float = 0.02
+    smooth_radius_px: int = 2
+    smooth_tolerance: float = 0.008
+    min_kept: int = 20
+
+    def __post_init__(self):
+        for name in ("support_radius_px", "edge_radius_px", "smooth_radius_px", "min_kept"):
+            v = getattr(self, name)
+            if int(v) != v or v < 0:
+                raise ValidationError(f"MaskCleaning.{name}", "a non-negative integer", repr(v))
+        for name in ("support_clearance", "edge_jump", "smooth_tolerance"):
+            if not getattr(self, name) >= 0:
+                raise ValidationError(f"MaskCleaning.{name}", "a non-negative length in meters",
+                                      repr(getattr(self, name)))
+
+    @property
+    def active(self) -> bool:
+        return bool((self.support_radius_px and self.support_clearance) or (self.edge_radius_px and self.edge_jump)
+                    or self.smooth_radius_px)
+
+
+@dataclass
+class CleanedPoints:
+    """What :func:`clean_object_points` returns.
+
+    Attributes:
+        obs: the frame with the mask's rejected pixels unknown (NaN) and its kept pixels' depth
+            smoothed; every other pixel as it was.
+        mask: (H, W) bool, the kept mask pixels.
+        on_support: number of mask pixels dropped as lying on the support.
+        behind_edge: number of mask pixels dropped as behind a depth discontinuity.
+    """
+
+    obs: FrameObservation
+    mask: np.ndarray
+    on_support: int = 0
+    behind_edge: int = 0
+
+
+def _box_sum(a: np.ndarray, r: int) -> np.ndarray:
+    return uniform_filter(a, size=2 * r + 1, mode="constant") * float((2 * r + 1) ** 2)
+
+
+MIN_TOLERANCE = 0.001
+"""The smoothing's consensus tolerance never falls below this, meters (see ``_smoothed``)."""
+
+
+def _plane_fit(d: np.ndarray, w: np.ndarray, r: int, at: np.ndarray) -> np.ndarray:
+    """Per pixel of ``at``: the value at that pixel of the plane ``d = a + b u + c v`` fitted by
+    least squares to the ``w`` pixels of its (2r+1)^2 window (NaN where the fit is degenerate)."""
+    H, W = d.shape
+    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
+    v -= H / 2
+    u -= W / 2
+    dw = np.where(w, d, 0.0)
+    wf = w.astype(np.float64)
+    S = {k: _box_sum(x, r)[at] for k, x in (("1", wf), ("u", wf * u), ("v", wf * v), ("uu", wf * u * u),
+                                             ("uv", wf * u * v), ("vv", wf * v * v), ("d", dw), ("ud", dw * u),
+                                             ("vd", dw * v))}
+    A = np.stack([np.stack([S["1"], S["u"], S["v"]], -1), np.stack([S["u"], S["uu"], S["uv"]], -1),
+                  np.stack([S["v"], S["uv"], S["vv"]], -1)], -2)
+    b = np.stack([S["d"], S["ud"], S["vd"]], -1)
+    ok = (S["1"] >= 4) & (np.abs(np.linalg.det(A)) > 1e-6 * np.maximum(S["1"], 1) ** 3)
+    out = np.full(len(S["1"]), np.nan)
+    if ok.any():
+        coef = np.linalg.solve(A[ok], b[ok][..., None])[..., 0]
+        out[ok] = coef[:, 0] + coef[:, 1] * u[at][ok] + coef[:, 2] * v[at][ok]
+    return out
+
+
+def _smoothed(d: np.ndarray, keep: np.ndarray, r: int, tolerance: float) -> np.ndarray:
+    """The kept pixels' depth replaced by a local plane fitted to the kept pixels of their window
+    (first to all of them, then only to those within ``tolerance`` of the first fit, so another
+    surface in the window does not pull it); pixels with no good fit, or far from it, keep theirs."""
+    out = d.copy()
+    at = keep
+    first = _plane_fit(d, keep, r, at)
+    if tolerance > 0:
+        resid = np.full(d.shape, np.inf)
+        resid[at] = np.abs(d[at] - first)
+        # the tolerance follows the depth's own noise (2.5 sigma of the first fit's residuals, by
+        # their median): on clean depth only creases and steps are off the fit, and they stay out
+        r_ok = resid[at][np.isfinite(resid[at])]
+        sigma = 1.4826 * float(np.median(r_ok)) if len(r_ok) else tolerance
+        tolerance = float(np.clip(2.5 * sigma, MIN_TOLERANCE, tolerance))
+        close = keep & (resid <= tolerance)
+        second = _plane_fit(d, close, r, at)
+    else:
+        second = first
+    good = np.isfinite(second) & (np.abs(second - d[at]) <= (2 * tolerance if tolerance > 0 else np.inf))
+    vals = d[at].copy()
+    vals[good] = second[good]
+    out[at] = vals
+    return out
+
+
+def clean_object_points(obs: FrameObservation, mask: np.ndarray, robot_mask: np.ndarray | None,
+                        params: MaskCleaning) -> CleanedPoints:
+    """The frame with the object mask's stray and noisy pixels cleaned (module docstring).
+
+    Args:
+        obs: the frame (depth needed; without depth nothing is done).
+        mask: (H, W) bool object mask in this frame.
+        robot_mask: (H, W) bool robot pixels of this frame, or None.
+        params: the cleaning parameters.
+    """
+    mask = np.asarray(mask, bool)
+    if obs.depth is None or not params.active or not mask.any():
+        return CleanedPoints(obs, mask)
+    cam = obs.camera
+    H, W = cam.height, cam.width
+    if mask.shape != (H, W):
+        raise ValidationError("object mask", f"shape {(H, W)}", f"shape {mask.shape}")
+    pad = max(params.support_radius_px, params.edge_radius_px, params.smooth_radius_px) + 1
+    rows = np.nonzero(mask.any(1))[0]
+    cols = np.nonzero(mask.any(0))[0]
+    r0, r1 = max(int(rows[0]) - pad, 0), min(int(rows[-1]) + pad + 1, H)
+    c0, c1 = max(int(cols[0]) - pad, 0), min(int(cols[-1]) + pad + 1, W)
+    d = np.asarray(obs.depth[r0:r1, c0:c1], np.float64)
+    finite = np.isfinite(d) & (d > 0)
+    if obs.pointmap is not None:  # a pixel the caller hid (NaN point) stays hidden
+        finite &= np.isfinite(obs.pointmap[r0:r1, c0:c1, 2])
+    m = mask[r0:r1, c0:c1]
+    robot = np.zeros_like(m) if robot_mask is None else binary_dilation(np.asarray(robot_mask, bool)[r0:r1, c0:c1])
+    dz = np.where(finite, d, np.nan)
+    uu = (np.arange(c0, c1, dtype=np.float64)[None, :] - cam.cx) / cam.fx
+    vv = (np.arange(r0, r1, dtype=np.float64)[:, None] - cam.cy) / cam.fy
+    T = np.asarray(cam.T_world_cam, np.float64)
+    keep = m & finite
+    n_support = n_edge = 0
+    if params.support_radius_px and params.support_clearance:
+        z_world = (T[2, 0] * uu + T[2, 1] * vv + T[2, 2]) * dz + T[2, 3]
+        ground = np.where(finite & ~m & ~robot, z_world, np.inf)
+        lowest = minimum_filter(ground, size=2 * params.support_radius_px + 1, mode="constant", cval=np.inf)
+        on_support = keep & np.isfinite(lowest) & (z_world < lowest + params.support_clearance)
+        n_support = int(on_support.sum())
+        keep &= ~on_support
+    if params.edge_radius_px and params.edge_jump:
+        near = np.where(finite & ~robot, d, np.inf)
+        nearest = minimum_filter(near, size=2 * params.edge_radius_px + 1, mode="constant", cval=np.inf)
+        behind = keep & (d > nearest + params.edge_jump)
+        n_edge = int(behind.sum())
+        keep &= ~behind
+    if int(keep.sum()) < params.min_kept:
+        return CleanedPoints(obs, mask)
+    new = np.where(keep, d, np.nan)
+    if params.smooth_radius_px:
+        new = np.where(keep, _smoothed(d, keep, params.smooth_radius_px, params.smooth_tolerance), np.nan)
+    depth = np.array(obs.depth, np.float32, copy=True)
+    roi = depth[r0:r1, c0:c1]
+    roi[m] = new[m].astype(np.float32)
+    pointmap = np.array(obs.pointmap, np.float32, copy=True) if obs.pointmap is not None else \
+        cam.depth_to_pointmap(depth)
+    if obs.pointmap is not None:
+        z = roi.astype(np.float64)
+        pm = pointmap[r0:r1, c0:c1]
+        pm[m, 0] = (uu * z)[m]
+        pm[m, 1] = (vv * z)[m]
+        pm[m, 2] = z[m]
+    kept = np.zeros((H, W), bool)
+    kept[r0:r1, c0:c1] = keep
+    return CleanedPoints(FrameObservation(obs.index, obs.rgb, depth, pointmap, cam), kept, n_support, n_edge)
+
+
+def refit_object_box(box: Box3D, obs: FrameObservation, mask: np.ndarray, min_points: int = 20) -> Box3D:
+    """The object's upright box refitted to the cleaned mask's points (``robust_mask_points``'
+    largest 3D cluster), its bottom kept at the old box's bottom; the old box when fewer than
+    ``min_points`` points remain."""
+    from contactflow.backends.oracle import robust_mask_points
+
+    if obs.pointmap is None:
+        return box
+    pts = robust_mask_points(mask, obs.pointmap)
+    if len(pts) < min_points:
+        return box
+    pts_w = obs.camera.cam_to_world(pts.astype(np.float64))
+    R, c, half = np.asarray(box.T_world_box)[:3, :3], np.asarray(box.T_world_box)[:3, 3], np.asarray(box.extents) / 2
+    floor = float(c[2] - np.abs(R[2]) @ half)  # the lowest corner's height
+    T, ext = fit_box(pts_w, floor=min(floor, float(pts_w[:, 2].min())))
+    return Box3D(box.label, T, ext, box.score, box.source)
