@@ -55,9 +55,9 @@ def _raycast_render_seconds(ep, frames) -> float:
     return time.perf_counter() - t0
 
 
-def _timed(fn) -> float:
+def _timed(fn, *args) -> float:
     t0 = time.perf_counter()
-    fn()
+    fn(*args)
     return time.perf_counter() - t0
 
 
@@ -100,7 +100,7 @@ def run(quick: bool = False) -> list[dict]:
                 import dataclasses
 
                 off = dataclasses.replace(cfg, mask_cleaning=None, refit_object_box=False)
-                d_off = min(_timed(lambda: extract_robot_episode(ep, off, RobotBackends.preset(preset, ep)))
+                d_off = min(_timed(extract_robot_episode, ep, off, RobotBackends.preset(preset, ep))
                             for _ in range(1 if quick else 2))
                 out.append(result(f"{name} frames/s/core with mask cleaning", T / dt, "frames/s",
                                   "the same pipeline without mask cleaning", T / d_off,
