@@ -87,6 +87,9 @@ class RobotExtractionConfig:
         mask_cleaning: every object mask's points (reference and per frame, any backend set) are
             cleaned before use: pixels on the support or behind a depth edge dropped, depth
             smoothed within the object (``extract.robot.depth_filter``); None: used as they are.
+        reference_retries: when the object is not found in the reference frame (a missed
+            detection or mask: ``no_candidates``, ``empty_object_mask``, ``no_interaction``), up to
+            this many following frames before the gripper first closes are tried as the reference.
         refit_object_box: the interacting object's box is refitted to its cleaned reference
             points (bottom kept) unless an object-pose oracle gives it.
         self_calibration_rounds: rounds of correcting the camera rotation and the joint-signal
@@ -123,6 +126,7 @@ class RobotExtractionConfig:
     mask_erode_px: int = 1
     mask_cleaning: MaskCleaning | None = field(default_factory=MaskCleaning)
     refit_object_box: bool = True
+    reference_retries: int = 3
     self_calibration_rounds: int = 2
     sync_search_frames: int = 1
     sync_min_gain: float = 0.01

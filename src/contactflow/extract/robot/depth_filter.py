@@ -57,8 +57,8 @@ class MaskCleaning:
 
     support_radius_px: int = 4
     support_clearance: float = 0.004
-    edge_radius_px: int = 3
-    edge_jump: float = 0.02
+    edge_radius_px: int = 2
+    edge_jump: float = 0.03
     smooth_radius_px: int = 2
     smooth_tolerance: float = 0.008
     min_kept: int = 20
@@ -101,8 +101,22 @@ def _box_sum(a: np.ndarray, r: int) -> np.ndarray:
     return uniform_filter(a, size=2 * r + 1, mode="constant") * float((2 * r + 1) ** 2)
 
 
-MIN_TOLERANCE = 0.001
+MIN_TOLERANCE = 0.0003
 """The smoothing's consensus tolerance never falls below this, meters (see ``_smoothed``)."""
+
+
+def depth_noise_sigma(d: np.ndarray, valid: np.ndarray) -> float:
+    """Robust per-pixel depth noise sigma of the ``valid`` pixels, meters: the median absolute
+    second difference ``d[i-1] - 2 d[i] + d[i+1]`` along rows and columns (three valid pixels in
+    a row), scaled for Gaussian noise (its sigma is sqrt(6) times the pixels'); 0 with fewer than
+    10 such triples. Smooth surfaces give ~0, creases and steps are too few to move the median."""
+    parts = []
+    for a in (d, d.T):
+        v = (valid if a is d else valid.T)
+        ok = v[:, :-2] & v[:, 1:-1] & v[:, 2:]
+        parts.append((a[:, :-2] - 2 * a[:, 1:-1] + a[:, 2:])[ok])
+    sd = np.abs(np.concatenate(parts))
+    return 1.4826 * float(np.median(sd)) / np.sqrt(6.0) if len(sd) >= 10 else 0.0
 
 
 def _plane_fit(d: np.ndarray, w: np.ndarray, r: int, at: np.ndarray) -> np.ndarray:
@@ -138,16 +152,14 @@ def _smoothed(d: np.ndarray, keep: np.ndarray, r: int, tolerance: float) -> np.n
     if tolerance > 0:
         resid = np.full(d.shape, np.inf)
         resid[at] = np.abs(d[at] - first)
-        # the tolerance follows the depth's own noise (2.5 sigma of the first fit's residuals, by
-        # their median): on clean depth only creases and steps are off the fit, and they stay out
-        r_ok = resid[at][np.isfinite(resid[at])]
-        sigma = 1.4826 * float(np.median(r_ok)) if len(r_ok) else tolerance
-        tolerance = float(np.clip(2.5 * sigma, MIN_TOLERANCE, tolerance))
+        # the tolerance follows the depth's own noise: 2.5 sigma, sigma from the median second
+        # difference along rows and columns (zero on clean planar faces, whatever the creases)
+        tolerance = float(np.clip(2.5 * depth_noise_sigma(d, keep), MIN_TOLERANCE, tolerance))
         close = keep & (resid <= tolerance)
         second = _plane_fit(d, close, r, at)
     else:
         second = first
-    good = np.isfinite(second) & (np.abs(second - d[at]) <= (2 * tolerance if tolerance > 0 else np.inf))
+    good = np.isfinite(second) & (np.abs(second - d[at]) <= (tolerance if tolerance > 0 else np.inf))
     vals = d[at].copy()
     vals[good] = second[good]
     out[at] = vals
@@ -190,9 +202,18 @@ def clean_object_points(obs: FrameObservation, mask: np.ndarray, robot_mask: np.
     n_support = n_edge = 0
     if params.support_radius_px and params.support_clearance:
         z_world = (T[2, 0] * uu + T[2, 1] * vv + T[2, 2]) * dz + T[2, 3]
-        ground = np.where(finite & ~m & ~robot, z_world, np.inf)
-        lowest = minimum_filter(ground, size=2 * params.support_radius_px + 1, mode="constant", cval=np.inf)
-        on_support = keep & np.isfinite(lowest) & (z_world < lowest + params.support_clearance)
+        bg = finite & ~m & ~robot
+        # the surroundings' height, denoised (a 5x5 mean over surrounding pixels) before its lowest
+        # value is taken: the minimum of raw noisy heights would sit several noise sigmas too low
+        zb = np.where(bg, z_world, 0.0)
+        nb = _box_sum(bg.astype(np.float64), 2)
+        mean_bg = np.where(bg & (nb >= 3), _box_sum(zb, 2) / np.maximum(nb, 1.0), np.inf)
+        lowest = minimum_filter(mean_bg, size=2 * params.support_radius_px + 1, mode="constant", cval=np.inf)
+        # clearance: at least the given one, and 2.5 sigma of the surroundings' own height noise
+        resid = np.abs(z_world - mean_bg)[bg & np.isfinite(mean_bg)]
+        sigma = 1.4826 * float(np.median(resid)) if len(resid) >= 20 else 0.0
+        clearance = max(params.support_clearance, 2.5 * sigma)
+        on_support = keep & np.isfinite(lowest) & (z_world < lowest + clearance)
         n_support = int(on_support.sum())
         keep &= ~on_support
     if params.edge_radius_px and params.edge_jump:

@@ -362,6 +362,40 @@ def find_object(inp: EpisodeInputs, masks: RobotMasks, backends: RobotBackends, 
     return ObjectScene(nouns, boxes, inter, noun, model_ref)
 
 
+REFERENCE_RETRY_CODES = ("no_candidates", "empty_object_mask", "no_interaction")
+
+
+def find_object_retrying(inp: EpisodeInputs, masks: RobotMasks, backends: RobotBackends, cfg: RobotExtractionConfig,
+                         timer: StageTimer | None = None) -> tuple[EpisodeInputs, ObjectScene]:
+    """Stages 1-4 (``find_object``) on the reference frame, or, when the object is not found there
+    (``REFERENCE_RETRY_CODES``: a missed detection or mask), on each of the next
+    ``cfg.reference_retries`` frames before the gripper first closes; returns the inputs with the
+    reference frame used.
+
+    Raises:
+        EpisodeSkipped: the reference frame's reason when no tried frame finds the object.
+    """
+    try:
+        return inp, find_object(inp, masks, backends, cfg, timer)
+    except EpisodeSkipped as exc:
+        if exc.code not in REFERENCE_RETRY_CODES:
+            raise
+        first = exc
+    for t in range(inp.ref + 1, min(inp.ref + 1 + int(cfg.reference_retries), inp.num_frames)):
+        if inp.closed[t]:
+            break
+        obs = observe(inp.stream, t, inp.camera)
+        if obs.depth is None:
+            break
+        retry = dataclasses.replace(inp, ref=t, obs_ref=obs)
+        try:
+            return retry, find_object(retry, masks, backends, cfg, timer)
+        except EpisodeSkipped as exc:
+            if exc.code not in REFERENCE_RETRY_CODES:
+                raise
+    raise first
+
+
 # ---------------------------------------------------------------------------------------- stages 6-8
 @dataclass
 class _GraspState:
@@ -634,12 +668,13 @@ def extract_robot_episode(episode: Episode, config: RobotExtractionConfig | None
                          (sync.shift_px[0] + step.shift_px[0], sync.shift_px[1] + step.shift_px[1]), step.iou_by_offset)
         inp = prepare_inputs(episode, cfg, dataset_root, timer)
         masks = render_robot(inp, cfg, backends.robot_segmenter, timer)
-    scene = find_object(inp, masks, backends, cfg, timer)
+    inp, scene = find_object_retrying(inp, masks, backends, cfg, timer)
     track = track_contact(inp, masks, scene, backends, cfg, timer)
     flow = contact_flow(inp, track, backends, cfg, timer)
     with timer("11_quality"):
         quality = quality_filter(inp, masks, scene, flow, backends, cfg)
     qc = build_qc(inp, masks, scene, track, quality, backends, timer.seconds)
+    qc["reference_frame"] = inp.ref
     qc["self_calibration"] = {"time_offset_frames": sync.time_offset, "shift_px": list(sync.shift_px),
                               "iou_by_offset": sync.iou_by_offset}
     stages = {"nouns": scene.nouns, "boxes": scene.boxes, "interaction": scene.interaction, "object": scene.model_ref,
