@@ -119,6 +119,18 @@ def depth_noise_sigma(d: np.ndarray, valid: np.ndarray) -> float:
     return 1.4826 * float(np.median(sd)) / np.sqrt(6.0) if len(sd) >= 10 else 0.0
 
 
+def _box_sums_at(channels: np.ndarray, r: int, at: np.ndarray) -> np.ndarray:
+    """(C, N) sums of each channel of (C, H, W) over the (2r+1)^2 window (zero outside the image)
+    around each of the N pixels where ``at``, by one integral image for all channels."""
+    C, H, W = channels.shape
+    ii = np.zeros((C, H + 1, W + 1))
+    np.cumsum(np.cumsum(channels, 1), 2, out=ii[:, 1:, 1:])
+    rows, cols = np.nonzero(at)
+    y0, y1 = np.clip(rows - r, 0, H), np.clip(rows + r + 1, 0, H)
+    x0, x1 = np.clip(cols - r, 0, W), np.clip(cols + r + 1, 0, W)
+    return ii[:, y1, x1] - ii[:, y0, x1] - ii[:, y1, x0] + ii[:, y0, x0]
+
+
 def _plane_fit(d: np.ndarray, w: np.ndarray, r: int, at: np.ndarray) -> np.ndarray:
     """Per pixel of ``at``: the value at that pixel of the plane ``d = a + b u + c v`` fitted by
     least squares to the ``w`` pixels of its (2r+1)^2 window (NaN where the fit is degenerate)."""
@@ -126,20 +138,19 @@ def _plane_fit(d: np.ndarray, w: np.ndarray, r: int, at: np.ndarray) -> np.ndarr
     v, u = np.mgrid[0:H, 0:W].astype(np.float64)
     v -= H / 2
     u -= W / 2
-    dw = np.where(w, d, 0.0)
     wf = w.astype(np.float64)
-    S = {k: _box_sum(x, r)[at] for k, x in (("1", wf), ("u", wf * u), ("v", wf * v), ("uu", wf * u * u),
-                                             ("uv", wf * u * v), ("vv", wf * v * v), ("d", dw), ("ud", dw * u),
-                                             ("vd", dw * v))}
-    A = np.stack([np.stack([S["1"], S["u"], S["v"]], -1), np.stack([S["u"], S["uu"], S["uv"]], -1),
-                  np.stack([S["v"], S["uv"], S["vv"]], -1)], -2)
-    b = np.stack([S["d"], S["ud"], S["vd"]], -1)
-    ok = (S["1"] >= 4) & (np.abs(np.linalg.det(A)) > 1e-6 * np.maximum(S["1"], 1) ** 3)
-    out = np.full(len(S["1"]), np.nan)
-    if ok.any():
-        coef = np.linalg.solve(A[ok], b[ok][..., None])[..., 0]
-        out[ok] = coef[:, 0] + coef[:, 1] * u[at][ok] + coef[:, 2] * v[at][ok]
-    return out
+    dw = np.where(w, d, 0.0)
+    S = _box_sums_at(np.stack([wf, wf * u, wf * v, wf * u * u, wf * u * v, wf * v * v, dw, dw * u, dw * v]), r, at)
+    n, su, sv, suu, suv, svv, sd, sud, svd = S
+    # Cramer's rule on [[n, su, sv], [su, suu, suv], [sv, suv, svv]] (a, b, c) = (sd, sud, svd)
+    c00, c01, c02 = suu * svv - suv * suv, sv * suv - su * svv, su * suv - sv * suu
+    det = n * c00 + su * c01 + sv * c02
+    ok = (n >= 4) & (np.abs(det) > 1e-6 * np.maximum(n, 1) ** 3)
+    det = np.where(ok, det, 1.0)
+    a = (sd * c00 + sud * c01 + svd * c02) / det
+    b = (sd * c01 + sud * (n * svv - sv * sv) + svd * (sv * su - n * suv)) / det
+    c = (sd * c02 + sud * (su * sv - n * suv) + svd * (n * suu - su * su)) / det
+    return np.where(ok, a + b * u[at] + c * v[at], np.nan)
 
 
 def _smoothed(d: np.ndarray, keep: np.ndarray, r: int, tolerance: float) -> np.ndarray:
