@@ -41,6 +41,7 @@ from contactflow.extract.robot.config import EpisodeSkipped, RobotBackends, Robo
 from contactflow.extract.robot.contact import (
     FingerGeometry,
 )
+from contactflow.extract.robot.depth_filter import clean_object_points, refit_object_box
 from contactflow.extract.robot.frame_contact import finger_contact_frame, flow_from_frame_points, wrist_moved
 from contactflow.extract.robot.kinematics import EpisodeKinematics, episode_kinematics
 from contactflow.extract.robot.render import RobotMeshes, align_to_mask, shift_image
@@ -352,8 +353,47 @@ def find_object(inp: EpisodeInputs, masks: RobotMasks, backends: RobotBackends, 
             next((n for n in nouns if n.split()[-1] in label), nouns[-1]))
     with timer("4_object"):
         obj_mask = np.asarray(backends.object_segmenter.segment(obs_ref, noun, inter.box), bool) & ~robot_ref
+        if cfg.mask_cleaning is not None:
+            cleaned = clean_object_points(hidden_obs, obj_mask, hide, cfg.mask_cleaning)
+            hidden_obs, obj_mask = cleaned.obs, cleaned.mask
+            if cfg.refit_object_box and backends.object_pose is None:
+                inter = dataclasses.replace(inter, box=refit_object_box(inter.box, hidden_obs, obj_mask))
         model_ref = object_model_from_observation(hidden_obs, obj_mask, inter.box)
     return ObjectScene(nouns, boxes, inter, noun, model_ref)
+
+
+REFERENCE_RETRY_CODES = ("no_candidates", "empty_object_mask", "no_interaction")
+
+
+def find_object_retrying(inp: EpisodeInputs, masks: RobotMasks, backends: RobotBackends, cfg: RobotExtractionConfig,
+                         timer: StageTimer | None = None) -> tuple[EpisodeInputs, ObjectScene]:
+    """Stages 1-4 (``find_object``) on the reference frame, or, when the object is not found there
+    (``REFERENCE_RETRY_CODES``: a missed detection or mask), on each of the next
+    ``cfg.reference_retries`` frames before the gripper first closes; returns the inputs with the
+    reference frame used.
+
+    Raises:
+        EpisodeSkipped: the reference frame's reason when no tried frame finds the object.
+    """
+    try:
+        return inp, find_object(inp, masks, backends, cfg, timer)
+    except EpisodeSkipped as exc:
+        if exc.code not in REFERENCE_RETRY_CODES:
+            raise
+        first = exc
+    for t in range(inp.ref + 1, min(inp.ref + 1 + int(cfg.reference_retries), inp.num_frames)):
+        if inp.closed[t]:
+            break
+        obs = observe(inp.stream, t, inp.camera)
+        if obs.depth is None:
+            break
+        retry = dataclasses.replace(inp, ref=t, obs_ref=obs)
+        try:
+            return retry, find_object(retry, masks, backends, cfg, timer)
+        except EpisodeSkipped as exc:
+            if exc.code not in REFERENCE_RETRY_CODES:
+                raise
+    raise first
 
 
 # ---------------------------------------------------------------------------------------- stages 6-8
@@ -436,6 +476,9 @@ def _object_now(inp: EpisodeInputs, masks: RobotMasks, scene: ObjectScene, backe
         mask_c = np.asarray(backends.object_segmenter.segment(obs_t, scene.noun, carried_box), bool)
         if (mask_c & ~robot_t).sum() > (mask_t & ~robot_t).sum():
             mask_t, box_t = mask_c, carried_box
+    if cfg.mask_cleaning is not None:
+        cleaned = clean_object_points(obs_t, mask_t & ~robot_t, robot_t, cfg.mask_cleaning)
+        obs_t, mask_t = cleaned.obs, cleaned.mask
     if not closed and pose is None:
         # open gripper: the object may have been pushed away from the reference box; take the
         # box of what is observed under the mask now
@@ -638,12 +681,13 @@ def extract_robot_episode(episode: Episode, config: RobotExtractionConfig | None
                          (sync.shift_px[0] + step.shift_px[0], sync.shift_px[1] + step.shift_px[1]), step.iou_by_offset)
         inp = prepare_inputs(episode, cfg, dataset_root, timer)
         masks = render_robot(inp, cfg, backends.robot_segmenter, timer)
-    scene = find_object(inp, masks, backends, cfg, timer)
+    inp, scene = find_object_retrying(inp, masks, backends, cfg, timer)
     track = track_contact(inp, masks, scene, backends, cfg, timer)
     flow = contact_flow(inp, track, backends, cfg, timer)
     with timer("11_quality"):
         quality = quality_filter(inp, masks, scene, flow, backends, cfg)
     qc = build_qc(inp, masks, scene, track, quality, backends, timer.seconds)
+    qc["reference_frame"] = inp.ref
     qc["self_calibration"] = {"time_offset_frames": sync.time_offset, "shift_px": list(sync.shift_px),
                               "iou_by_offset": sync.iou_by_offset}
     stages = {"nouns": scene.nouns, "boxes": scene.boxes, "interaction": scene.interaction, "object": scene.model_ref,
