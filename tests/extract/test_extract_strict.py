@@ -128,6 +128,26 @@ def test_self_calibration_recovers_timing_and_camera_rotation(handmade_episode, 
         assert res.qc["self_calibration"]["time_offset_frames"] == -1
 
 
+def test_self_calibration_without_a_robot_segmenter_finds_the_time_offset_from_depth(handmade_episode):
+    """The geometric set has no robot mask detector: the offset comes from render-and-compare on
+    depth (``sync_by_depth``), and the carried contact no longer trails the arm by a frame."""
+    from contactflow.extract.robot import RobotExtractionConfig
+
+    ep = apply_sensor_noise(handmade_episode, SensorNoise(time_offset_frames=1), seed=0)
+    gt = ep.ground_truth["contact_patch"]
+    backends = RobotBackends.preset("geometric", ep)
+    raw = score_flow(extract_robot_episode(ep, RobotExtractionConfig(self_calibration_rounds=0), backends).flow, gt)
+    res = extract_robot_episode(ep, backends=backends)
+    sync = res.qc["self_calibration"]
+    assert sync["time_offset_frames"] == -1 and sync["shift_px"] == [0.0, 0.0]
+    assert sync["iou_by_offset"]["-1"] > sync["iou_by_offset"]["0"] + 0.05  # depth agreement per offset
+    fixed = score_flow(res.flow, gt)
+    assert fixed["f1_at_5mm"] >= raw["f1_at_5mm"] + 0.1, (raw, fixed)
+    # without an offset the depth test leaves the timing alone
+    clean = extract_robot_episode(handmade_episode, backends=RobotBackends.preset("geometric", handmade_episode))
+    assert clean.qc["self_calibration"]["time_offset_frames"] == 0
+
+
 def test_interaction_filter_judges_closed_gripper_frames_only():
     from contactflow.backends import GeometricInteractionFilter, InteractionSample
 

@@ -152,8 +152,9 @@ def run(args) -> int:
         real = w["rgb"]
         for sub in ("pred", "gt", "masks"):
             (out / sub).mkdir(exist_ok=True)
-        # ids with folders in them (RLBench's <task>/variation<N>/episode<K>, AgiBot World's <task>/<episode>) become one file name, as the
-        # extraction's outputs: evaluate reads the clips directly under pred/ and gt/
+        # ids with folders in them (RLBench's <task>/variation<N>/episode<K>, AgiBot World's
+        # <task>/<episode>) become one file name, as the extraction's outputs: evaluate reads the
+        # clips directly under pred/ and gt/
         clip = args.clip_name or f"episode_{safe_name(episode.episode_id)}_start{args.start}"
         # frames 1..T-1: frame 0 is the given frame (the paper's protocol scores the imagined ones)
         write_video(out / "pred" / f"{clip}.mp4", video[1:], fps)

@@ -95,7 +95,11 @@ class RobotExtractionConfig:
         self_calibration_rounds: rounds of correcting the camera rotation and the joint-signal
             time offset from the detected robot masks (0: trust the calibration and the clocks).
         sync_search_frames: time offsets tried, +- frames.
-        sync_min_gain: a non-zero time offset must raise the mean robot-mask IoU by this much.
+        sync_min_gain: a non-zero time offset must raise the mean robot-mask IoU (or, without a
+            robot segmenter, the depth agreement) by this much.
+        sync_depth_tolerance: without a robot segmenter, a rendered robot pixel agrees with the
+            observed depth when within this distance (meters): the time offset is then found by
+            render and compare on depth (``pipeline.sync_by_depth``).
     """
 
     camera: str | None = None
@@ -130,6 +134,7 @@ class RobotExtractionConfig:
     self_calibration_rounds: int = 2
     sync_search_frames: int = 1
     sync_min_gain: float = 0.01
+    sync_depth_tolerance: float = 0.01
 
     def __post_init__(self):
         for name in ("contact_distance", "approach_margin", "closeness_sigma", "match_radius"):

@@ -135,6 +135,7 @@ class RobotMasks:
     shifts: np.ndarray
     ious: np.ndarray
     raw: np.ndarray | None = None
+    depth: np.ndarray | None = None  # (T, H, W) rendered robot depth (inf off the robot), without a segmenter
 
     def robot_at(self, t: int) -> np.ndarray:
         """(H, W) robot pixels of frame t (the aligned render united with the detection)."""
@@ -228,11 +229,16 @@ def render_robot(inp: EpisodeInputs, cfg: RobotExtractionConfig, robot_segmenter
     rendered = np.zeros((T, H, W), bool)
     shifts = np.zeros((T, 2), np.int64)
     ious = np.full(T, np.nan)
+    keep_depth = robot_segmenter is None and inp.stream.depth is not None
+    depth = np.full((T, H, W), np.inf, np.float32) if keep_depth else None
     with timer("5_render_robot"):
         for t in range(T):
-            rendered[t] = meshes.render(inp.kin, t, inp.camera, cfg.cull_backfaces).mask
+            r = meshes.render(inp.kin, t, inp.camera, cfg.cull_backfaces)
+            rendered[t] = r.mask
+            if keep_depth:
+                depth[t] = r.depth
     if robot_segmenter is None:
-        return RobotMasks(rendered, None, shifts, ious)
+        return RobotMasks(rendered, None, shifts, ious, depth=depth)
     raw = rendered.copy()
     with timer("5_align_robot"):
         detected = np.zeros((T, H, W), bool)
@@ -298,7 +304,11 @@ class RobotSync:
 
 def self_calibrate(inp: EpisodeInputs, masks: RobotMasks, cfg: RobotExtractionConfig) -> RobotSync:
     """The time offset (within ``cfg.sync_search_frames``) and the mean image shift that best
-    align the rendered robot with the detected robot masks (no detection: nothing to say)."""
+    align the rendered robot with the detected robot masks; without a robot segmenter, the time
+    offset at which the rendered robot's depth best agrees with the observed depth
+    (``sync_by_depth``)."""
+    if masks.detected is None and masks.depth is not None:
+        return sync_by_depth(inp, masks, cfg)
     if masks.detected is None or masks.raw is None:
         return RobotSync()
     T = inp.num_frames
@@ -315,6 +325,42 @@ def self_calibrate(inp: EpisodeInputs, masks: RobotMasks, cfg: RobotExtractionCo
     sel = big if big.any() else np.ones(T, bool)
     shift = masks.shifts[sel].mean(0) if best == 0 else np.zeros(2)
     return RobotSync(int(best), (float(shift[0]), float(shift[1])), {str(k): round(v, 4) for k, v in ious.items()})
+
+
+def sync_by_depth(inp: EpisodeInputs, masks: RobotMasks, cfg: RobotExtractionConfig) -> RobotSync:
+    """The joint-signal time offset from depth alone (no robot mask detector, no ground truth).
+
+    Render and compare: the robot rendered from the joints of frame t is laid over the observed
+    depth of frame ``t + k`` for each k within ``cfg.sync_search_frames``; the score of k is the
+    mean fraction of the rendered robot's pixels whose observed depth is within
+    ``cfg.sync_depth_tolerance`` of the rendered depth (over frames where the render covers at
+    least ``cfg.qc_min_pixels``). While the arm moves, a wrong offset puts the render beside the
+    arm; a non-zero offset must win by ``cfg.sync_min_gain``. No image shift is estimated.
+    """
+    T = inp.num_frames
+    n = int(cfg.sync_search_frames)
+    if n <= 0 or T <= 2 * n + 2:
+        return RobotSync()
+    big = masks.rendered.reshape(T, -1).sum(1) >= cfg.qc_min_pixels
+    observed = {}
+
+    def obs_depth(t):
+        if t not in observed:
+            observed[t] = np.asarray(inp.stream.depth[t], np.float32)
+        return observed[t]
+
+    scores = {}
+    for k in range(-n, n + 1):
+        vals = []
+        for t in range(n, T - n):
+            if not big[t]:
+                continue
+            on = np.isfinite(masks.depth[t])
+            d_obs = obs_depth(t + k)[on]
+            vals.append(float(np.mean(np.abs(d_obs - masks.depth[t][on]) < cfg.sync_depth_tolerance)))
+        scores[k] = float(np.mean(vals)) if vals else 0.0
+    best = max(scores, key=lambda k: (scores[k] - (0.0 if k == 0 else cfg.sync_min_gain), -abs(k)))
+    return RobotSync(int(best), (0.0, 0.0), {str(k): round(v, 4) for k, v in scores.items()})
 
 
 def mask_iou_fast(a: np.ndarray, b: np.ndarray) -> float:
