@@ -55,8 +55,8 @@ def finger_contact_frame(kin: EpisodeKinematics, t: int, fingers: list[FingerGeo
     Front finger: observed object points near its surface (plus the box rule's points with
     ``cfg.front_box_rule``, or when fewer than ``cfg.min_front_points``); back finger: its
     rendered depth inside the object and its surface samples near the box (or the known surface
-    near it). ``observed_only`` (open gripper): every finger takes only observed object points
-    near its surface (an open finger beside the object is not pressed against its unobserved side).
+    near it). ``observed_only``: every finger takes only observed object points near its surface
+    (the extraction's open-gripper rule when ``cfg.open_box_rule`` is off).
 
     Args:
         kin: kinematics (recorded episode or planned trajectory).

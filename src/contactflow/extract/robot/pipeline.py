@@ -584,7 +584,7 @@ def track_contact(inp: EpisodeInputs, masks: RobotMasks, scene: ObjectScene, bac
             continue
         with timer("7_contact"):
             fp, track.roles[t] = frame_contact(inp, masks, fingers, now[0], gs.obj, now[1], t, gs.phase_id, cfg,
-                                               observed_only=not closed)
+                                               observed_only=not closed and not cfg.open_box_rule)
         if not len(fp):
             continue
         track.frames[t] = fp

@@ -1,0 +1,26 @@
+"""Open-gripper contact (pushes): the box rule finds the face a finger pushes, which the finger hides."""
+
+from dataclasses import replace
+
+import pytest
+
+from contactflow.extract.robot import RobotExtractionConfig, extract_robot_episode
+from contactflow.extract.score import score_flow
+
+pytest.importorskip("pybullet")
+
+
+@pytest.mark.slow  # ~5 s: one simulated push at 160x120 and two extractions
+def test_open_box_rule_finds_the_pushed_face():
+    from contactflow.sim import SimConfig, simulate_episode
+    from contactflow.sim.config import VARIED_TASKS
+
+    cfg = SimConfig(embodiment="kuka_wsg50", width=160, height=120, failure_rate=0.0, distractors=(0, 0),
+                    objects=("cube_small",), variation=replace(VARIED_TASKS, force_task="push"))
+    ep = simulate_episode(cfg, seed=3)
+    gt = ep.ground_truth["contact_patch"]
+    assert (gt.counts > 0).sum() >= 3
+    observed = score_flow(extract_robot_episode(ep, RobotExtractionConfig(open_box_rule=False)).flow, gt)
+    boxed = score_flow(extract_robot_episode(ep, RobotExtractionConfig()).flow, gt)
+    assert boxed["recall_at_1cm"] > observed["recall_at_1cm"] + 0.1, (observed, boxed)
+    assert boxed["f1_at_1cm"] > observed["f1_at_1cm"], (observed, boxed)
