@@ -24,3 +24,18 @@ def test_open_box_rule_finds_the_pushed_face():
     boxed = score_flow(extract_robot_episode(ep, RobotExtractionConfig()).flow, gt)
     assert boxed["recall_at_1cm"] > observed["recall_at_1cm"] + 0.1, (observed, boxed)
     assert boxed["f1_at_1cm"] > observed["f1_at_1cm"], (observed, boxed)
+
+
+def test_finger_presses_into_the_box_not_along_it():
+    import numpy as np
+
+    from contactflow.backends.protocols import Box3D
+    from contactflow.extract.robot.contact import finger_presses
+
+    box = Box3D("cube", np.eye(4), np.array([0.04, 0.04, 0.04]))
+    rng = np.random.default_rng(0)
+    pad = rng.uniform([-0.005, -0.01, -0.01], [0.005, 0.01, 0.01], (200, 3)) + [0.027, 0, 0]  # 2 mm off the +x face
+    assert finger_presses(box, pad, pad - [0.004, 0, 0], 0.007)  # moving into the face (a push)
+    assert not finger_presses(box, pad, pad - [0, 0, 0.01], 0.007)  # descending beside it (a pick's approach)
+    assert not finger_presses(box, pad, pad + [0.004, 0, 0], 0.007)  # moving away
+    assert not finger_presses(box, pad + [0.02, 0, 0], pad, 0.007)  # nowhere near the box this frame

@@ -79,12 +79,13 @@ class RobotExtractionConfig:
         open_contact: also look for contact while the gripper is open (pushes, slides): the
             fingers' surface against the object's points observed in that frame, in a box fitted
             to them (the object may have moved since the reference frame).
-        open_box_rule: with the gripper open, each finger's contact is found as with the closed
-            gripper (observed points near it, plus the box rule: its surface samples within
-            ``contact_distance`` of that fitted box, moved onto the box surface), not from the
-            observed points alone: the face a finger pushes is mostly hidden behind the finger.
-            Measured (N=30 pushes each, default noise): F1@5mm 0.14 -> 0.17 (Panda), 0.24 -> 0.47
-            (Kuka), with more false contact frames (1.2 -> 2.1 and 0.4 -> 1.9 per episode).
+        open_box_rule: with the gripper open, a finger that presses into the object box
+            (``contact.finger_presses``: its samples near the box move into it by the next frame)
+            gets the closed front finger's rule (observed points near it, plus the box rule: its
+            surface samples within ``contact_distance`` of the fitted box, moved onto the box
+            surface), not the observed points alone: the face a finger pushes is mostly hidden
+            behind the finger. Not in the 3 frames before the gripper closes (the fingers then
+            move into the object for the grasp). docs/extract.md has the measurements.
         front_box_rule: the front finger also gets the box rule's points (its surface samples
             near the object box, moved onto the box surface) where the face under it is partly
             unobserved, not only when fewer than ``min_front_points`` are observed.

@@ -160,3 +160,33 @@ def back_finger_contact(finger_depth: np.ndarray, finger_samples_world: np.ndarr
 def finger_mask_shifted(render_mask: np.ndarray, shift: tuple[int, int]) -> np.ndarray:
     dy, dx = shift
     return render_mask if (dy, dx) == (0, 0) else shift_image(render_mask, dy, dx, False)
+
+
+def _signed_box_distance(box, points_world: np.ndarray) -> np.ndarray:
+    """(N,) distance to the box surface, negative inside (meters)."""
+    local = transform_points(np.linalg.inv(np.asarray(box.T_world_box, float)), np.asarray(points_world, float))
+    q = np.abs(local) - np.asarray(box.extents, float) / 2
+    outside = np.linalg.norm(np.maximum(q, 0.0), axis=1)
+    return np.where((q <= 0).all(1), q.max(1), outside)
+
+
+def finger_presses(box, samples_now: np.ndarray, samples_next: np.ndarray, contact_distance: float,
+                   min_approach: float = 5e-4) -> bool:
+    """Whether an open finger pushes into the object box rather than passing beside it.
+
+    The finger's samples within ``contact_distance`` of the box are followed to the next frame
+    (the same samples, posed by the next frame's kinematics): the finger presses when their median
+    signed distance to this frame's box falls by more than ``min_approach`` (it moves into the
+    face; a pushed object gives way, so the box of this frame is the one to move into). A finger
+    descending beside a face, as on a pick's approach, moves along it and does not press.
+
+    Args:
+        box: the object's box in this frame.
+        samples_now, samples_next: (S, 3) the finger's surface samples at this and the next frame.
+    """
+    d_now = _signed_box_distance(box, samples_now)
+    near = d_now <= contact_distance
+    if not near.any():
+        return False
+    d_next = _signed_box_distance(box, np.asarray(samples_next)[near])
+    return bool(np.median(d_next - d_now[near]) < -min_approach)

@@ -29,6 +29,7 @@ from contactflow.extract.robot.contact import (
     FingerContact,
     FingerGeometry,
     back_finger_contact,
+    finger_presses,
     front_finger_contact,
     is_front_finger,
 )
@@ -48,7 +49,7 @@ def wrist_moved(T_a: np.ndarray, T_b: np.ndarray, lock_motion: float) -> bool:
 def finger_contact_frame(kin: EpisodeKinematics, t: int, fingers: list[FingerGeometry], obj_t: ObservedObject,
                          fallback: ObservedObject, camera: Camera, cfg: RobotExtractionConfig, phase_id: int,
                          surface_t: np.ndarray | None = None, shift: tuple[int, int] = (0, 0),
-                         observed_only: bool = False) -> tuple[FramePoints, list[str]]:
+                         observed_only: bool = False, pressing_only: bool = False) -> tuple[FramePoints, list[str]]:
     """Contact points of every finger in frame ``t`` and each finger's role (extraction's stages
     6-7 for one frame; the extraction pipeline and anticipation both call this).
 
@@ -56,7 +57,10 @@ def finger_contact_frame(kin: EpisodeKinematics, t: int, fingers: list[FingerGeo
     ``cfg.front_box_rule``, or when fewer than ``cfg.min_front_points``); back finger: its
     rendered depth inside the object and its surface samples near the box (or the known surface
     near it). ``observed_only``: every finger takes only observed object points near its surface
-    (the extraction's open-gripper rule when ``cfg.open_box_rule`` is off).
+    (the extraction's open-gripper rule when ``cfg.open_box_rule`` is off). ``pressing_only`` (the
+    open gripper with ``cfg.open_box_rule``): a finger gets the box rule only while it presses into
+    the object box (``contact.finger_presses``: its near samples move into the box by the next
+    frame), else only observed points.
 
     Args:
         kin: kinematics (recorded episode or planned trajectory).
@@ -75,6 +79,12 @@ def finger_contact_frame(kin: EpisodeKinematics, t: int, fingers: list[FingerGeo
     pts, ags, keys, dists, roles = [], [], [], [], []
     for i, fg in enumerate(fingers):
         samples = fg.samples_world(kin, t)
+        observed_i = observed_only
+        if pressing_only and not observed_only and len(obj_t.points_world):
+            # the finger's motion to the next frame (at the last frame, from the previous one)
+            a, b = ((samples, fg.samples_world(kin, t + 1)) if t + 1 < kin.num_frames else
+                    (fg.samples_world(kin, t - 1), samples) if t > 0 else (samples, samples))
+            observed_i = not finger_presses(obj_t.box, a, b, cfg.contact_distance)
         front = is_front_finger(fg.pad_center_world(kin, t), obj_t if len(obj_t.points_world) else fallback, camera)
         roles.append("front" if front else "back")
         r = fg.render(kin, t, camera)
@@ -82,10 +92,10 @@ def finger_contact_frame(kin: EpisodeKinematics, t: int, fingers: list[FingerGeo
         depth_i = r.depth if (dy, dx) == (0, 0) else shift_image(r.depth, dy, dx, np.inf)
         if not len(obj_t.points_world):
             c = FingerContact.none()
-        elif front or observed_only:
+        elif front or observed_i:
             c = front_finger_contact(samples, obj_t, cfg.contact_distance)
             c.keys[:] = c.keys + phase_id * H * W
-            if (cfg.front_box_rule or len(c) < cfg.min_front_points) and not observed_only:
+            if (cfg.front_box_rule or len(c) < cfg.min_front_points) and not observed_i:
                 # the face under this finger may be barely observed (e.g. the object was picked up
                 # while the fingers were still closing): use the box rule too
                 b = back_finger_contact(depth_i, samples, obj_t, camera, cfg.contact_distance, surface_t)

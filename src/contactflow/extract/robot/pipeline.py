@@ -541,13 +541,14 @@ def _object_now(inp: EpisodeInputs, masks: RobotMasks, scene: ObjectScene, backe
 
 def frame_contact(inp: EpisodeInputs, masks: RobotMasks, fingers: list[FingerGeometry], obj_t: ObservedObject,
                   fallback: ObservedObject, surface: np.ndarray | None, t: int, phase_id: int,
-                  cfg: RobotExtractionConfig, observed_only: bool = False) -> tuple[FramePoints, list[str]]:
+                  cfg: RobotExtractionConfig, observed_only: bool = False,
+                  pressing_only: bool = False) -> tuple[FramePoints, list[str]]:
     """Stages 6-7 for one frame: each finger's role (front/back) and contact points, by
     :func:`contactflow.extract.robot.frame_contact.finger_contact_frame` (the one per-frame rule,
     shared with inference-time anticipation) at this frame's render alignment shift."""
     dy, dx = masks.shifts[t]
     return finger_contact_frame(inp.kin, t, fingers, obj_t, fallback, inp.camera, cfg, phase_id, surface,
-                                (int(dy), int(dx)), observed_only=observed_only)
+                                (int(dy), int(dx)), observed_only=observed_only, pressing_only=pressing_only)
 
 
 def track_contact(inp: EpisodeInputs, masks: RobotMasks, scene: ObjectScene, backends: RobotBackends,
@@ -578,13 +579,17 @@ def track_contact(inp: EpisodeInputs, masks: RobotMasks, scene: ObjectScene, bac
                 wrist_moved(inp.kin.grip[t], gs.first_contact[1], cfg.lock_motion):
             _start_carry(inp, gs, track, t, len(fingers))
             continue
+        # an open gripper about to close (within 3 frames) moves its fingers into the object for
+        # the grasp, not a push
+        closing = not closed and bool(inp.closed[t + 1:t + 4].any())
         with timer("7_object_now"):
             now = _object_now(inp, masks, scene, backends, gs, t, cfg)
         if now is None:
             continue
         with timer("7_contact"):
             fp, track.roles[t] = frame_contact(inp, masks, fingers, now[0], gs.obj, now[1], t, gs.phase_id, cfg,
-                                               observed_only=not closed and not cfg.open_box_rule)
+                                               observed_only=not closed and not (cfg.open_box_rule and not closing),
+                                               pressing_only=not closed and cfg.open_box_rule)
         if not len(fp):
             continue
         track.frames[t] = fp
