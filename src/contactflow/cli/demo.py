@@ -56,8 +56,10 @@ def run(args) -> int:
         return 0
     print("\n== contactflow demo ==")
     for emb, s in report["extraction"].items():
+        onset = s.get("onset_frame_error_abs_mean")
+        onset = "-" if onset is None else f"{onset:.2f}"
         print(f"extraction {emb:>12}: F1@1cm {s.get('f1_at_1cm', float('nan')):.3f}  "
-              f"onset err {s.get('onset_frame_error_abs_mean')} frames  status {s.get('status')}")
+              f"onset err {onset} frames  status {s.get('status')}")
     for emb, r in report["rollouts"].items():
         for name, m in r["per_model"].items():
             print(f"rollouts   {emb:>12}: {name:<28} PSNR {m['psnr_masked']:.2f} dB  SSIM {m['ssim_masked']:.3f}  "
