@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from contactflow.core.errors import ValidationError
-from contactflow.data import robot_descriptions
+from contactflow.data import robot_descriptions, sim_hand
 
 DRIVEN_BY = ("joints", "ee_pose")
 """How an embodiment's description is posed per frame (``EmbodimentSpec.driven_by``)."""
@@ -316,4 +316,46 @@ AGIBOT_G1 = register_embodiment(EmbodimentSpec(
     driven_by="ee_pose",
     ee_mount=((1.0, 0.0, 0.0, 0.0), (0.0, 1.0, 0.0, 0.0), (0.0, 0.0, 1.0, -robot_descriptions.AGIBOT_G1_FLANGE_TCP),
               (0.0, 0.0, 0.0, 1.0)),
+))
+
+
+# The simulated articulated hand (data/sim_hand.py): a right hand generated here (palm box, five
+# three-phalanx capsule fingers, the thumb opposed), whose floating base is six position-driven
+# virtual joints (the "arm" the simulator's IK drives). Its "gripper" is every finger joint at once
+# (open .. closed flexion, linear in gripper_state), closing along the palm's x axis (thumb toward
+# the fingers); the TCP sits between the thumb and finger pads of the open hand, 7.2 cm out of
+# the palmar side. Agents: the five fingers and the palm (hand/right/<part>), as the human
+# pipeline labels its MANO hands. The recorder stores its posed mesh (``records_hand_mesh``).
+SIM_HAND = register_embodiment(EmbodimentSpec(
+    name="sim_hand",
+    description_file="sim_hand.urdf (generated: data.sim_hand)",
+    in_pybullet_data=False,
+    arm_joints=sim_hand.VIRTUAL_JOINTS,
+    gripper=GripperSpec(
+        finger_links=tuple(links[0] for links in sim_hand.finger_links()),
+        finger_labels=sim_hand.agent_labels(),
+        opening_joints=sim_hand.opening_joints(),
+        open_width=0.094,  # measured: thumb pad to index pad of the open hand
+        closing_threshold=0.1,
+        tcp_link=sim_hand.PALM_LINK,
+        tcp_offset=(0.011, 0.012, 0.072),
+        open_positions=sim_hand.open_positions(),
+        closed_positions=sim_hand.closed_positions(),
+        finger_contact_links=sim_hand.finger_links(),
+        grip_force=1.5,
+        closing_axis=(1.0, 0.0, 0.0),
+        approach_axis=(0.0, 0.0, 1.0),
+    ),
+    extra={
+        "home": {"hand_x": 0.35, "hand_y": 0.0, "hand_z": 0.30},
+        "base_position": [0.0, 0.0, 0.0],
+        "arm_force": 200.0,
+        "position_gain": 0.3,
+        "self_collision": False,
+        "couple_fingers": False,
+        "agent_label_prefix": f"hand/{sim_hand.SIDE}/",
+        "records_hand_mesh": True,
+        "source": "generated: data.sim_hand (a project-built articulated hand, no downloaded description)",
+    },
+    build=sim_hand.sim_hand_description,
 ))

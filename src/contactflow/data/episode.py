@@ -135,6 +135,11 @@ class HandTrack:
         mano_betas: (10,) shape, or None.
         mano_trans: (T, 3) translation, or None.
         confidence: (T,) per-frame hand confidence in [0, 1], or None.
+        mesh_vertices: (T, V, 3) a posed hand mesh per frame in the world (the simulated hand's
+            own geometry, standing in for a hand-mesh estimator's output), or None.
+        mesh_faces: (F, 3) triangle vertex indices of that mesh (stored as floats, integer-valued).
+        mesh_parts: (V,) part of each vertex: 0..4 thumb, index, middle, ring, pinky, 5 palm.
+        mesh_pads: (V,) 1 for the vertices of the fingers' palmar pads, else 0.
     """
 
     side: str
@@ -143,6 +148,15 @@ class HandTrack:
     mano_betas: np.ndarray | None = None
     mano_trans: np.ndarray | None = None
     confidence: np.ndarray | None = None
+    mesh_vertices: np.ndarray | None = None
+    mesh_faces: np.ndarray | None = None
+    mesh_parts: np.ndarray | None = None
+    mesh_pads: np.ndarray | None = None
+
+    @property
+    def has_mesh(self) -> bool:
+        """Whether a posed mesh per frame is given (``mesh_vertices`` with its faces and parts)."""
+        return self.mesh_vertices is not None
 
 
 @dataclass
@@ -246,6 +260,23 @@ class Episode:
                 hand.mano_trans = check_array(f"hands[{side}].mano_trans", hand.mano_trans, (T, 3), source=src)
             if hand.confidence is not None:
                 hand.confidence = check_array(f"hands[{side}].confidence", hand.confidence, (T,), source=src)
+            if hand.mesh_vertices is not None:
+                hand.mesh_vertices = check_array(f"hands[{side}].mesh_vertices", hand.mesh_vertices, (T, None, 3),
+                                                 source=src)
+                V = hand.mesh_vertices.shape[1]
+                if hand.mesh_faces is None or hand.mesh_parts is None:
+                    raise ValidationError(f"hands[{side}].mesh_faces/mesh_parts", "faces and parts with the mesh",
+                                          "None", src)
+                faces = check_array(f"hands[{side}].mesh_faces", hand.mesh_faces, (None, 3), source=src)
+                if faces.size and (faces.min() < 0 or faces.max() >= V or not np.all(faces == np.round(faces))):
+                    raise ValidationError(f"hands[{side}].mesh_faces", f"integer vertex indices in [0, {V})",
+                                          f"range [{faces.min():g}, {faces.max():g}]", src)
+                hand.mesh_faces = faces.astype(np.int64)
+                hand.mesh_parts = check_array(f"hands[{side}].mesh_parts", hand.mesh_parts, (V,),
+                                              source=src).astype(np.int64)
+                if hand.mesh_pads is not None:
+                    hand.mesh_pads = check_array(f"hands[{side}].mesh_pads", hand.mesh_pads, (V,),
+                                                 source=src).astype(bool)
         for name, flow in self.ground_truth.items():
             if flow.num_frames != T:
                 raise ValidationError(f"ground_truth[{name}]", f"{T} frames", f"{flow.num_frames} frames", src)

@@ -49,7 +49,8 @@ SIDECAR_VERSION = 1
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9_.\-]+$")
 """Camera names become file names and LeRobot feature keys (no '/', no spaces)."""
 
-HAND_FIELDS = ("joints", "mano_pose", "mano_betas", "mano_trans", "confidence")
+HAND_FIELDS = ("joints", "mano_pose", "mano_betas", "mano_trans", "confidence", "mesh_vertices", "mesh_faces",
+               "mesh_parts", "mesh_pads")
 DEPTH_DTYPES = ("float32", "float16")
 
 

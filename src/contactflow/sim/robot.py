@@ -52,8 +52,9 @@ class SimRobot:
             p.resetBasePositionAndOrientation(self.body, (np.asarray(base, float) + inertial).tolist(), [0, 0, 0, 1],
                                               physicsClientId=client)
         else:
-            self.body = p.loadURDF(path, base, [0, 0, 0, 1], useFixedBase=True,
-                                   flags=p.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT, physicsClientId=client)
+            # a hand's fingers pass each other when closing on nothing (``self_collision: False``)
+            flags = p.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT if spec.extra.get("self_collision", True) else 0
+            self.body = p.loadURDF(path, base, [0, 0, 0, 1], useFixedBase=True, flags=flags, physicsClientId=client)
         self.link_index: dict[str, int] = {p.getBodyInfo(self.body, physicsClientId=client)[0].decode(): -1}
         self.joint_index: dict[str, int] = {}
         movable = []
@@ -115,6 +116,8 @@ class SimRobot:
         import pybullet as p
 
         g = self.spec.gripper
+        if not self.spec.extra.get("couple_fingers", True):  # a hand's fingers move independently
+            return
         for k in range(1, len(self.opening)):
             a, b = self.opening[0], self.opening[k]
             # same-sign open positions (Panda prismatic fingers) move together with ratio -1

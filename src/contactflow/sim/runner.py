@@ -18,6 +18,7 @@ from contactflow.sim.cameras import (
 )
 from contactflow.sim.config import SimConfig
 from contactflow.sim.ground_truth import ContactRecorder
+from contactflow.sim.hand import HandMeshRecorder
 from contactflow.sim.recording import FrameRecorder
 from contactflow.sim.scene import build_scene
 from contactflow.sim.tasks import (
@@ -184,6 +185,7 @@ def simulate_episode(config: SimConfig, seed: int, episode_id: str | None = None
                              rgb_only={p["right_camera"] for p in stereo.values()})
     contacts = ContactRecorder(scene, config.contact_patch_distance, config.surface_density_per_cm2,
                                config.max_surface_points, sample_seed)
+    hand_mesh = HandMeshRecorder(scene.robot) if scene.robot.spec.extra.get("records_hand_mesh") else None
     T0 = scene.target.pose(cid)
     up_axis_link = T0[:3, :3].T @ np.array([0.0, 0.0, 1.0])
 
@@ -200,6 +202,8 @@ def simulate_episode(config: SimConfig, seed: int, episode_id: str | None = None
         if step in record_steps:
             recorder.record(grip, phase)
             contacts.observe()
+            if hand_mesh is not None:
+                hand_mesh.record()
         if step == last_step:
             break
         if control:
@@ -250,6 +254,7 @@ def simulate_episode(config: SimConfig, seed: int, episode_id: str | None = None
         cameras=cameras,
         robot=recorder.robot_track(),
         objects=recorder.object_tracks(),
+        hands={} if hand_mesh is None else {"right": hand_mesh.hand_track()},
         ground_truth=ground_truth,
         success=outcome["success"],
         metadata=metadata,

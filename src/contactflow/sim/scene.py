@@ -230,6 +230,7 @@ def _label(scene: Scene):
     for i, d in enumerate(scene.distractors):
         add(d.body, -1, FIRST_DISTRACTOR_ID + i, d.label)
     r = scene.robot
+    prefix = r.spec.extra.get("agent_label_prefix", "robot/")  # "hand/right/" for the simulated hand
     for link in [-1] + list(range(p.getNumJoints(r.body, physicsClientId=scene.client))):
-        add(r.body, link, FIRST_ROBOT_ID + link + 1, f"robot/{r.link_names[link]}")
+        add(r.body, link, FIRST_ROBOT_ID + link + 1, f"{prefix}{r.link_names[link]}")
     scene.labels[0] = "background"

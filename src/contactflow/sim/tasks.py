@@ -419,11 +419,15 @@ LIFT_CLEARANCE = 0.01
 
 
 def held_frames(touching: np.ndarray, object_z: np.ndarray, start_z: float) -> np.ndarray:
-    """(T,) bool: every finger touches the object and it is lifted off its start height.
+    """(T,) bool: the grip holds the object and it is lifted off its start height. A two-finger
+    gripper holds when both fingers touch; a hand (more than two agents, the first the thumb)
+    when the thumb and at least one other finger or the palm touch.
 
     Args:
         touching: (T, F) per-finger contact.
         object_z: (T,) object height, m.
         start_z: height at the start, m.
     """
-    return touching.all(axis=1) & (np.asarray(object_z) > start_z + LIFT_CLEARANCE)
+    touching = np.asarray(touching, bool)
+    grip = touching.all(axis=1) if touching.shape[1] <= 2 else touching[:, 0] & touching[:, 1:].any(axis=1)
+    return grip & (np.asarray(object_z) > start_z + LIFT_CLEARANCE)
