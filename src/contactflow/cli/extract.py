@@ -155,7 +155,8 @@ def score_table(summary: dict, backends: str) -> str:
     """The extraction table: pipeline, kinematics-only baseline and oracle_pose bound per group."""
     rows = ["| group | method | episodes (missed) | F1@5mm [95% CI] | F1@1cm [95% CI] | Chamfer mm | "
             "frame P / R | onset / release abs err |", "|---|---|---|---|---|---|---|---|"]
-    methods = [(f"pipeline ({backends})", summary["score"], summary.get("score_by_task", {}))]
+    used = ", ".join(summary.get("score_backends") or [backends])  # sim_hand: oracle_hand_mesh
+    methods = [(f"pipeline ({used})", summary["score"], summary.get("score_by_task", {}))]
     for m, v in summary.get("baselines", {}).items():
         methods.append((m, v["score"], v.get("score_by_task", {})))
     groups = [g for g in summary["score_by_task"]] + [g for g in summary["score"]]

@@ -130,7 +130,8 @@ class LinkMesh:
         vertices: (V, 3) meters.
         faces: (F, 3) int.
         part: index into ``agent_labels()`` (finger 0..4, palm 5).
-        pad: (V,) bool, the vertices of the palmar pad (the phalanx's +z half); all False on the palm.
+        pad: (V,) bool, the vertices of the palmar pad (the +z half of a middle or distal phalanx);
+            all False on the palm and the proximal phalanges.
     """
 
     vertices: np.ndarray
@@ -163,7 +164,8 @@ def hand_link_meshes() -> dict[str, LinkMesh]:
         for k in range(3):
             m = _capsule(fs.lengths[k], fs.radius)
             v = np.asarray(m.vertices, np.float64)
-            out[phalanx_link(fs.name, k)] = LinkMesh(v, np.asarray(m.faces, np.int64), i, v[:, 2] > 1e-9)
+            pad = (v[:, 2] > 1e-9) & (k > 0)  # palmar halves of the middle and distal phalanges
+            out[phalanx_link(fs.name, k)] = LinkMesh(v, np.asarray(m.faces, np.int64), i, pad)
     return out
 
 

@@ -27,6 +27,7 @@ refuses a second concurrent writer. Worker processes die with the parent (``core
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import logging
@@ -56,6 +57,7 @@ from contactflow.core.errors import (
 from contactflow.core.locking import OutputLock
 from contactflow.core.workers import kill_workers, worker_initializer
 from contactflow.data.readers.registry import HUMAN_FORMATS, detect_format, open_dataset
+from contactflow.extract.human.baseline import hand_kinematics_only_flow
 from contactflow.extract.human.mano import load_mano
 from contactflow.extract.human.pipeline import HumanExtractionConfig, extract_human_episode
 from contactflow.extract.robot import EpisodeSkipped, RobotBackends, extract_robot_episode
@@ -71,6 +73,12 @@ FINAL_STATUSES = ("done", "skipped", "rejected")
 RETRIED_REASONS = ("unreadable",)
 """Skip reasons that a resume retries (the input may have been repaired since)."""
 PIPELINES = ("auto", "robot", "human")
+HAND_BACKENDS = {"oracle_masks": ("oracle_hand_mesh", "pointmap"),
+                 "oracle_pose": ("oracle_hand_mesh+oracle_pose", "mesh")}
+"""A simulated-hand episode (its posed mesh recorded, ``HandTrack.mesh_vertices``) runs the human
+pipeline on that mesh (``oracle_hand_mesh``, the stand-in for HaMeR's MANO mesh), with the object
+from its mask + depth pointmap (``--backends oracle_masks``) or, as the upper bound, from its
+ground-truth pose + mesh (``oracle_pose``): backend set -> (recorded name, ``object_points``)."""
 
 
 @dataclass(frozen=True)
@@ -207,7 +215,8 @@ def _extract_one(job: ExtractJob, index: int) -> dict:
         rec["task"] = episode.metadata.get("task", "pick")
         rec["frames"] = episode.num_frames
         scoring = job.score and "contact_patch" in episode.ground_truth
-        if scoring and job.baselines:
+        hand = is_hand_episode(episode)
+        if scoring and job.baselines and not hand:
             rec["baseline_scores"] = _baseline_scores(job, episode)
         if episode.metadata.get("calibrated") is False:  # skip unless the camera used is calibrated
             name = getattr(job.config, "camera", None)
@@ -235,6 +244,8 @@ def _extract_one(job: ExtractJob, index: int) -> dict:
         except ValidationError as exc:
             return rec | {"status": "skipped", "reason": "missing_depth", "detail": str(exc),
                           "seconds": time.perf_counter() - t0}
+        if hand:
+            return _extract_hand_sim(job, episode, rec, index, scoring, t0)
         backends = _backends_for(job, job.backends, episode)
         rec["backends"] = backends.set_name
         try:
@@ -275,6 +286,46 @@ def _extract_one(job: ExtractJob, index: int) -> dict:
         rec.setdefault("id", f"index-{index}")
         logger.warning("episode %s failed: %s: %s", rec["id"], type(exc).__name__, exc)
     rec["seconds"] = time.perf_counter() - t0
+    return rec
+
+
+def is_hand_episode(episode) -> bool:
+    """A robot-format episode whose agent is a simulated hand with its posed mesh (``sim_hand``)."""
+    return any(h.has_mesh for h in episode.hands.values())
+
+
+def _hand_config(job: ExtractJob, episode, object_points: str) -> HumanExtractionConfig:
+    base = job.human if isinstance(job.human, HumanExtractionConfig) else HumanExtractionConfig()
+    target = episode.metadata.get("object")
+    return dataclasses.replace(base, camera=getattr(job.config, "camera", None), hand_source="mesh",
+                               sides=tuple(s for s, h in episode.hands.items() if h.has_mesh),
+                               objects=(target,) if target in episode.objects else None,
+                               object_points=object_points)
+
+
+def _extract_hand_sim(job: ExtractJob, episode, rec: dict, index: int, scoring: bool, t0: float) -> dict:
+    """The human pipeline on a simulated-hand episode (``HAND_BACKENDS``), scored like the grippers:
+    beside it the hand's kinematics-only baseline and the object-pose upper bound."""
+    if not isinstance(job.backends, str) or job.backends not in HAND_BACKENDS:
+        return rec | {"status": "skipped", "reason": "unsupported_backends",
+                      "detail": f"--backends {job.backends}: a simulated-hand episode runs the human pipeline on its "
+                                f"own hand mesh (oracle_hand_mesh); use one of {sorted(HAND_BACKENDS)} (object from "
+                                "its mask + depth, or from its pose + mesh)", "seconds": time.perf_counter() - t0}
+    name, object_points = HAND_BACKENDS[job.backends]
+    rec["backends"] = name
+    gt = episode.ground_truth.get("contact_patch")
+    if scoring and job.baselines:
+        rec["baseline_scores"] = {"kinematics_only": score_flow(hand_kinematics_only_flow(episode), gt)}
+        if object_points != "mesh":
+            bound = extract_human_episode(episode, _hand_config(job, episode, "mesh"), seed=index)
+            rec["baseline_scores"]["oracle_pose"] = score_flow(bound.flow, gt)
+    res = extract_human_episode(episode, _hand_config(job, episode, object_points), seed=index)
+    res.qc.update(episode_id=episode.episode_id, status="done", backends=name)
+    if scoring:
+        rec["score"] = res.qc["score"] = score_flow(res.flow, gt)
+    rec["outputs"] = write_outputs(job.out, episode.episode_id, res.flow, res.agent_masks, res.qc)
+    rec.update(status="done", points=res.qc["points"], contact_frames=res.qc["frames_with_contact"],
+               seconds=time.perf_counter() - t0)
     return rec
 
 

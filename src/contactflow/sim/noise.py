@@ -12,6 +12,12 @@
   direction) and ``extrinsic_deg`` (a random axis); the images are unchanged;
 - **time offset**: the robot's signals are shifted against the images by a random integer in
   ``[-time_offset_frames, time_offset_frames]`` (edge frames repeated).
+
+A posed hand mesh (``HandTrack.mesh_vertices``, the simulated hand) stands in for a hand-mesh
+estimate from the images, which lives in the camera frame: under an extrinsic error it moves with
+the stored ``T_world_cam`` of the first static camera (``T_noisy @ T_true^-1``), exactly as the
+object's depth points do; and it is not time-shifted (it comes from the same images), nor is the
+hand's joint track.
 """
 
 from __future__ import annotations
@@ -23,7 +29,8 @@ import numpy as np
 from scipy.ndimage import binary_dilation, binary_erosion
 
 from contactflow.core.camera import Camera
-from contactflow.data.episode import Episode
+from contactflow.core.transforms import invert, transform_points
+from contactflow.data.episode import AGENT_PREFIXES, Episode
 
 
 @dataclass(frozen=True)
@@ -93,7 +100,7 @@ def noisy_segmentation(seg: np.ndarray, labels: dict[int, str], noise: SensorNoi
     """(T, H, W) segmentation with mask noise on the ``object/`` and ``robot/`` regions."""
     seg = np.array(seg, copy=True)
     obj_ids = [i for i, lab in labels.items() if lab.startswith("object/")]
-    robot_ids = [i for i, lab in labels.items() if lab.startswith("robot/")]
+    robot_ids = [i for i, lab in labels.items() if lab.startswith(AGENT_PREFIXES)]
     robot_fill = min(robot_ids) if robot_ids else 0
     for t in range(len(seg)):
         s = seg[t]
@@ -140,12 +147,22 @@ def apply_sensor_noise(episode: Episode, noise: SensorNoise, seed: int = 0) -> E
             T[:3, 3] = T[:3, 3] + d / np.linalg.norm(d) * noise.extrinsic_mm / 1000
             cam = dataclasses.replace(cam, T_world_cam=T)
         cameras[name] = dataclasses.replace(st, camera=cam, depth=depth, segmentation=seg)
+    hands = dict(episode.hands)
+    with_mesh = [s for s, h in hands.items() if h.has_mesh]
+    static = [n for n, st in episode.cameras.items() if st.is_static]
+    if with_mesh and static:
+        true_pose, noisy_pose = episode.cameras[static[0]].camera.T_world_cam, cameras[static[0]].camera.T_world_cam
+        if not np.array_equal(true_pose, noisy_pose):
+            move = np.asarray(noisy_pose, float) @ invert(np.asarray(true_pose, float))
+            for side in with_mesh:
+                hands[side] = dataclasses.replace(hands[side], mesh_vertices=transform_points(
+                    move, hands[side].mesh_vertices))
     robot = episode.robot
-    if robot is not None and noise.time_offset_frames:
+    if robot is not None and noise.time_offset_frames and not with_mesh:
         k = int(rng.integers(-noise.time_offset_frames, noise.time_offset_frames + 1))
         robot = dataclasses.replace(robot, joint_positions=_shift(robot.joint_positions, k),
                                     gripper_state=_shift(robot.gripper_state, k),
                                     gripper_width=_shift(robot.gripper_width, k), ee_pose=_shift(robot.ee_pose, k))
     meta = dict(episode.metadata)
     meta["sensor_noise"] = noise.to_dict()
-    return dataclasses.replace(episode, cameras=cameras, robot=robot, metadata=meta)
+    return dataclasses.replace(episode, cameras=cameras, robot=robot, hands=hands, metadata=meta)

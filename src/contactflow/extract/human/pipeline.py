@@ -3,7 +3,10 @@
 Per hand and frame:
 
 1. **Hand mesh.** ``hand_source="dataset"``: the dataset's MANO parameters (TACO, OakInk2) or, if
-   it only has 3D joints, a MANO fit to them. ``hand_source="estimate"``: a
+   it only has 3D joints, a MANO fit to them. ``hand_source="mesh"``: the episode's own posed hand
+   mesh per frame (``HandTrack.mesh_vertices``; the simulated hand's ground-truth geometry, the
+   ``oracle_hand_mesh`` stand-in for a hand-mesh estimator such as HaMeR; no MANO model needed).
+   ``hand_source="estimate"``: a
    :class:`~contactflow.backends.hands.HandPoseEstimator` (HaMeR; default the oracle projection of
    the dataset's hands) gives 2D keypoints + confidence; confident keypoints are lifted through the
    pointmap of the depth and MANO is fitted to them (:mod:`.fit`).
@@ -38,7 +41,7 @@ from scipy.spatial import cKDTree
 from contactflow.backends.hands import GeometricHandContact, HandContactEstimator, HandPoseEstimator, OracleHandPose
 from contactflow.backends.protocols import FrameObservation, Segmenter2D
 from contactflow.core.confidence import ConfidenceParams, modulate_confidence
-from contactflow.core.errors import FileFormatError, ValidationError
+from contactflow.core.errors import ValidationError
 from contactflow.core.flow import NO_TRACK, ContactFlow
 from contactflow.core.transforms import invert, transform_points
 from contactflow.data.episode import CameraStream, Episode, HandTrack, ObjectTrack
@@ -55,9 +58,10 @@ from contactflow.extract.human.mano import (
 from contactflow.extract.human.motion import rigid_step
 from contactflow.extract.human.qc import ObjectBoxDetector2D, box_check
 from contactflow.extract.human.render import face_fingers, render_mesh
+from contactflow.geometry.meshes import load_object_mesh
 from contactflow.geometry.surface import sample_surface
 
-HAND_SOURCES = ("dataset", "estimate")
+HAND_SOURCES = ("dataset", "estimate", "mesh")
 OBJECT_SOURCES = ("mesh", "pointmap")
 DISPLACEMENTS = ("auto", "pose", "rigid", "nearest")
 
@@ -71,7 +75,7 @@ class HumanExtractionConfig:
             are processed one by one as separate samples).
         sides: hands to use (those present in the episode).
         objects: object names to consider (default: all of the episode's objects).
-        hand_source: ``"dataset"`` or ``"estimate"`` (module docstring).
+        hand_source: ``"dataset"``, ``"estimate"`` or ``"mesh"`` (module docstring).
         object_points: ``"mesh"`` or ``"pointmap"``.
         mesh_samples: surface samples per object mesh (object frame, area-weighted, fixed seed).
         displacement: ``"pose"`` (object pose track), ``"rigid"`` (ICP motion of the object cloud),
@@ -133,10 +137,10 @@ class HumanExtractionResult:
 @dataclass
 class _Hand:
     side: str
-    layer: ManoLayer
+    faces: np.ndarray  # (F, 3) int
     vertices: np.ndarray  # (T, V, 3) world, NaN where unknown
     confidence: np.ndarray  # (T,)
-    vertex_finger: np.ndarray  # (V,)
+    vertex_finger: np.ndarray  # (V,) index into FINGERS
     qc: dict
 
 
@@ -253,13 +257,9 @@ def _estimated_hand(side, layer, stream: CameraStream, estimator: HandPoseEstima
 
 
 def _load_mesh(obj: ObjectTrack):
-    import trimesh
-
-    try:
-        mesh = trimesh.load(obj.mesh_path, force="mesh", process=False)
-    except Exception as exc:  # trimesh raises many types for unreadable files
-        raise FileFormatError(obj.mesh_path, f"unreadable mesh ({exc})") from exc
-    return np.asarray(mesh.vertices, np.float64) * obj.mesh_scale, np.asarray(mesh.faces, np.int64)
+    """(V, 3) scaled vertices and (F, 3) faces of the object's mesh file or single-body URDF (the simulator's)."""
+    v, f = load_object_mesh(str(obj.mesh_path), float(obj.mesh_scale))
+    return np.asarray(v, np.float64), np.asarray(f, np.int64)
 
 
 def _observation(stream: CameraStream, t: int) -> FrameObservation:
@@ -327,13 +327,24 @@ def _hands(episode: Episode, stream, sides: list[str], layers: dict, cfg: HumanE
                                                     if episode.hands[s].confidence is not None})
     hands = []
     for side in sides:
-        lay, track = layers[side], episode.hands[side]
+        track = episode.hands[side]
+        if cfg.hand_source == "mesh":
+            if not track.has_mesh:
+                raise ValidationError(f"hands[{side}].mesh_vertices", "a posed hand mesh per frame for "
+                                      "hand_source='mesh' (the simulated hand records one)", "None",
+                                      f"episode {episode.episode_id}")
+            conf = np.ones(T) if track.confidence is None else np.clip(np.asarray(track.confidence, float), 0, 1)
+            hands.append(_Hand(side, np.asarray(track.mesh_faces, np.int64), np.asarray(track.mesh_vertices, float),
+                               conf, np.asarray(track.mesh_parts, np.int64),
+                               {"source": "the episode's posed hand mesh (oracle_hand_mesh)"}))
+            continue
+        lay = layers[side]
         if cfg.hand_source == "dataset":
             verts, qc = _dataset_hand(side, track, lay, episode, cfg)
             conf = np.ones(T) if track.confidence is None else np.clip(np.asarray(track.confidence, float), 0, 1)
         else:
             verts, conf, qc = _estimated_hand(side, lay, stream, hand_pose, cfg, T)
-        hands.append(_Hand(side, lay, verts, conf, lay.model.vertex_fingers(), qc))
+        hands.append(_Hand(side, lay.model.faces, verts, conf, lay.model.vertex_fingers(), qc))
     return hands
 
 
@@ -368,7 +379,8 @@ def extract_human_episode(episode: Episode, config: HumanExtractionConfig | None
     missing = [n for n in names if n not in episode.objects]
     if missing or not names:
         raise ValidationError("objects", f"names among {sorted(episode.objects)}", f"{missing or names}")
-    layers = _mano_layers(sides, mano or {}, cfg, bool(episode.metadata.get("mano_fix_left_shapedirs", False)))
+    layers = {} if cfg.hand_source == "mesh" else _mano_layers(
+        sides, mano or {}, cfg, bool(episode.metadata.get("mano_fix_left_shapedirs", False)))
     contact_model = hand_contact or GeometricHandContact(cfg.contact.delta_contact_dist)
 
     hands = _hands(episode, stream, sides, layers, cfg, hand_pose)
@@ -381,12 +393,12 @@ def extract_human_episode(episode: Episode, config: HumanExtractionConfig | None
     frame_aids = [[] for _ in range(T)]
     qc: dict = {"camera": stream.name, "hands": {}, "config": _jsonable(asdict(cfg))}
     for hi, hand in enumerate(hands):
-        ffid = face_fingers(hand.layer.model.faces, hand.vertex_finger)
+        ffid = face_fingers(hand.faces, hand.vertex_finger)
         hand_masks = np.zeros((T, H, W), bool)
         known = np.isfinite(hand.vertices).all((1, 2))
         for t in range(T):
             if known[t]:
-                hand_masks[t] = render_mesh(hand.vertices[t], hand.layer.model.faces, stream.camera, ffid,
+                hand_masks[t] = render_mesh(hand.vertices[t], hand.faces, stream.camera, ffid,
                                             T_cam_world=invert(_camera_pose(stream, t))).mask
         agent_masks |= hand_masks
         hqc = dict(hand.qc, objects={})
