@@ -109,7 +109,11 @@ class EmbodimentSpec:
             ``position_gain`` (joint position-control gain), ``workspace_x_shift`` (m the
             simulator's placement ranges move forward, for arms that cannot reach close to the base),
             ``flange_tcp_offset`` (xyz of the TCP in the arm's flange frame, for datasets that record
-            the flange, e.g. DROID's ``panda_link8``).
+            the flange, e.g. DROID's ``panda_link8``); for the simulated hand also
+            ``self_collision`` (False: fingers pass each other), ``couple_fingers`` (False: the
+            varied recipe's gear coupling is skipped), ``finger_half_width`` (m across the closing
+            axis a near miss keeps clear), ``agent_label_prefix`` (segmentation labels of its
+            links, ``hand/right/``) and ``records_hand_mesh`` (store the posed mesh per frame).
         build: for a description generated here (not a file that ships): a function returning its
             path (``data.robot_descriptions``); ``description_file`` then only names it.
         driven_by: what places the description in the world per frame: ``"joints"`` (the whole
@@ -353,6 +357,9 @@ SIM_HAND = register_embodiment(EmbodimentSpec(
         "position_gain": 0.3,
         "self_collision": False,
         "couple_fingers": False,
+        # across the closing axis the finger row reaches 4.7 cm from the TCP on the pinky side (2.4
+        # on the index side): a near miss keeps this clearance (a gripper pad's is 1.1 cm)
+        "finger_half_width": 0.048,
         "agent_label_prefix": f"hand/{sim_hand.SIDE}/",
         "records_hand_mesh": True,
         "source": "generated: data.sim_hand (a project-built articulated hand, no downloaded description)",

@@ -287,7 +287,9 @@ def plan_pick_and_place(scene: Scene, config: SimConfig, phases: PhaseDurations,
     if any(config.place_offset):
         details["perturbed_place_offset"] = [float(v) for v in config.place_offset]
     if draw.task == "near_miss":
-        offset = draw.side_sign * (grasp.half_length + FINGER_HALF_WIDTH + draw.near_miss_gap) * grasp.side_dir
+        # the fingers' half width across the closing axis: a pad's, or a hand's whole finger row
+        half_across = float(r.spec.extra.get("finger_half_width", FINGER_HALF_WIDTH))
+        offset = draw.side_sign * (grasp.half_length + half_across + draw.near_miss_gap) * grasp.side_dir
         target = target + offset
         details["grasp_offset"] = offset.tolist()
     elif failure_mode == "missed_grasp":

@@ -435,7 +435,9 @@ def extract_human_episode(episode: Episode, config: HumanExtractionConfig | None
                 "points_per_frame": counts.tolist(),
             }
             if obj.steps:
-                hqc["objects"][obj.name]["icp_rmse_m"] = {int(k): float(v[1]) for k, v in sorted(obj.steps.items())}
+                # an empty cloud (a frame without the object's mask) has no fit: None, not inf
+                hqc["objects"][obj.name]["icp_rmse_m"] = {int(k): float(v[1]) if np.isfinite(v[1]) else None
+                                                          for k, v in sorted(obj.steps.items())}
         qc["hands"][hand.side] = hqc
 
     cat = lambda parts, dt, w: np.concatenate(parts) if parts else np.zeros((0, w) if w else 0, dt)  # noqa: E731
