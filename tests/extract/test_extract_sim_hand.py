@@ -87,3 +87,19 @@ def test_mesh_hands_need_a_mesh_and_valid_faces(hand_episode):
     no_hand = dataclasses.replace(ep, hands={})
     with pytest.raises(ValidationError, match="posed hand mesh"):
         hand_kinematics_only_flow(no_hand)
+
+
+def test_a_frame_without_the_object_mask_leaves_a_json_clean_qc(hand_episode):
+    import json
+
+    ep = hand_episode
+    st = ep.camera_stream("exterior")
+    seg = np.array(st.segmentation, copy=True)
+    k = int(np.flatnonzero(ep.ground_truth["contact_patch"].counts)[2])
+    seg[k][np.isin(seg[k], st.label_ids("object/"))] = 0  # a missing mask: no object points in frame k
+    cams = dict(ep.cameras, exterior=dataclasses.replace(st, segmentation=seg))
+    res = extract_human_episode(dataclasses.replace(ep, cameras=cams), _config(ep))
+    assert res.flow.counts[k] == 0
+    icp = res.qc["hands"]["right"]["objects"][ep.metadata["object"]]["icp_rmse_m"]
+    assert icp[k - 1] is None  # the ICP step into the empty frame has no residual (was inf)
+    json.dumps(res.qc, allow_nan=False)

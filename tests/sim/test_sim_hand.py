@@ -98,3 +98,16 @@ def test_the_recorded_mesh_is_the_rendered_hand(hand_pick):
         covered += int((seg_hand & mask).sum())
         total += int(seg_hand.sum())
     assert total > 0 and covered / total > 0.9, (covered, total)
+
+
+def test_a_hand_near_miss_closes_beside_the_object_without_touching_it(tiny_config):
+    import dataclasses
+
+    from contactflow.sim import simulate_episode
+    from contactflow.sim.config import VARIED_TASKS
+
+    cfg = tiny_config(embodiment="sim_hand", objects=("jenga",),
+                      variation=dataclasses.replace(VARIED_TASKS, force_task="near_miss"))
+    ep = simulate_episode(cfg, seed=1)
+    assert ep.metadata["task"] == "near_miss" and np.max(ep.robot.gripper_state) > 0.9
+    assert ep.ground_truth["contact_patch"].counts.sum() == 0
