@@ -41,8 +41,9 @@ FINGER_NAMES = ("thumb", "index", "middle", "ring", "pinky")
 PALM_LINK = "palm"
 VIRTUAL_JOINTS = ("hand_x", "hand_y", "hand_z", "hand_yaw", "hand_pitch", "hand_roll")
 """The floating base's position-controlled joints (the "arm" of the embodiment)."""
-MESH_EDGE = 0.004
-"""Target edge length of the recorded mesh (m): vertices about 4 mm apart (MANO's are ~5-8 mm)."""
+PALM_MESH_EDGE = 0.008
+"""Longest edge of the palm's mesh (m); the phalanx capsules have 16 vertices around (~3.5 mm
+apart). MANO's 778 vertices are ~5-8 mm apart."""
 
 
 @dataclass(frozen=True)
@@ -157,7 +158,7 @@ def hand_link_meshes() -> dict[str, LinkMesh]:
 
     out = {}
     box = trimesh.creation.box(PALM_SIZE)
-    v, f = trimesh.remesh.subdivide_to_size(box.vertices, box.faces, max_edge=MESH_EDGE * 2)
+    v, f = trimesh.remesh.subdivide_to_size(box.vertices, box.faces, max_edge=PALM_MESH_EDGE)
     out[PALM_LINK] = LinkMesh(np.asarray(v, np.float64), np.asarray(f, np.int64), len(FINGERS),
                               np.zeros(len(v), bool))
     for i, fs in enumerate(FINGERS):
@@ -207,7 +208,6 @@ def sim_hand_urdf(mesh_dir: str | Path) -> str:
         limit = (-2.0, 2.0) if kind == "prismatic" else (-3.0 * np.pi, 3.0 * np.pi)
         _joint(robot, name, kind, parent, child, axis=axis, limit=limit)
         parent = child
-    meshes = hand_link_meshes()
 
     def add_link(name: str, mass: float, collision: ET.Element) -> None:
         el = ET.SubElement(robot, "link", name=name)
@@ -217,7 +217,6 @@ def sim_hand_urdf(mesh_dir: str | Path) -> str:
         ET.SubElement(ET.SubElement(vis, "geometry"), "mesh", filename=str(Path(mesh_dir) / f"{name}.obj"))
         ET.SubElement(ET.SubElement(vis, "material", name="skin"), "color", rgba="0.87 0.68 0.55 1")
         el.append(collision)
-        _ = meshes[name]
 
     col = ET.Element("collision")
     ET.SubElement(col, "origin", xyz="0 0 0", rpy="0 0 0")
