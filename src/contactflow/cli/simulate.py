@@ -30,7 +30,8 @@ def register(subparsers) -> None:
                     "--seed and i, whatever --workers is).")
     p.add_argument("--out", required=True, help="dataset folder to create")
     p.add_argument("--episodes", type=int, required=True, help="number of episodes (>= 1)")
-    p.add_argument("--embodiment", default="panda", help="registered embodiment: panda, kuka_wsg50, ...")
+    p.add_argument("--embodiment", default="panda",
+                   help="registered embodiment: panda, kuka_wsg50, sim_hand (the simulated hand), ...")
     p.add_argument("--objects", nargs="+", default=None, metavar="NAME",
                    help="target objects or patterns (cube_small duck lego mug sphere_small jenga toys/* "
                         "random_urdfs/* ...); default: the in-distribution catalog")
