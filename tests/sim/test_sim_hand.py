@@ -111,3 +111,13 @@ def test_a_hand_near_miss_closes_beside_the_object_without_touching_it(tiny_conf
     ep = simulate_episode(cfg, seed=1)
     assert ep.metadata["task"] == "near_miss" and np.max(ep.robot.gripper_state) > 0.9
     assert ep.ground_truth["contact_patch"].counts.sum() == 0
+
+
+def test_the_same_seed_gives_the_same_hand_episode(tiny_config):
+    from contactflow.sim import simulate_episode
+
+    cfg = tiny_config(embodiment="sim_hand", objects=("lego",), num_frames=9)
+    a, b = simulate_episode(cfg, seed=5), simulate_episode(cfg, seed=5)
+    assert np.array_equal(a.hands["right"].mesh_vertices, b.hands["right"].mesh_vertices)
+    assert np.array_equal(a.ground_truth["contact_patch"].counts, b.ground_truth["contact_patch"].counts)
+    assert np.array_equal(a.cameras["exterior"].segmentation, b.cameras["exterior"].segmentation)
