@@ -7,8 +7,8 @@ them. Sizes follow an adult hand (phalanx lengths and thicknesses in ``FINGERS``
 
 The hand's base is floating, moved by six *virtual* position-controlled joints (``hand_x``,
 ``hand_y``, ``hand_z`` prismatic along the world axes, then ``hand_yaw``, ``hand_pitch``,
-``hand_roll`` revolute) on massless-looking links without geometry, from a root link fixed to the
-world. Zero virtual joints put the palm at the world origin facing down (palmar side toward -z):
+``hand_roll`` revolute) on light (50 g) links without geometry (invisible, colliding with nothing),
+from a root link fixed to the world. Zero virtual joints put the palm at the world origin facing down (palmar side toward -z):
 the simulator's inverse kinematics and arm motors drive the six like an arm, so the scripted tasks
 apply unchanged.
 
@@ -17,7 +17,8 @@ the palmar side (the approach axis of a grasp). Each phalanx link's frame sits a
 the phalanx along +x and its palmar pad on +z.
 
 Collision: the palm box and one capsule per phalanx (pybullet collides them exactly). Rendering
-uses meshes of the same shapes (``hand_link_meshes``: the OBJ files of the URDF's visuals), and the
+uses meshes of the same shapes (``hand_link_meshes``: the OBJ files of the URDF's visuals; a
+capsule's 16-gon is within 0.2 mm of the capsule), and the
 recorder poses the very same vertices per frame: the stand-in for a hand-mesh estimator's output.
 """
 
