@@ -8,9 +8,9 @@ them. Sizes follow an adult hand (phalanx lengths and thicknesses in ``FINGERS``
 The hand's base is floating, moved by six *virtual* position-controlled joints (``hand_x``,
 ``hand_y``, ``hand_z`` prismatic along the world axes, then ``hand_yaw``, ``hand_pitch``,
 ``hand_roll`` revolute) on light (50 g) links without geometry (invisible, colliding with nothing),
-from a root link fixed to the world. Zero virtual joints put the palm at the world origin facing down (palmar side toward -z):
-the simulator's inverse kinematics and arm motors drive the six like an arm, so the scripted tasks
-apply unchanged.
+from a root link fixed to the world. Zero virtual joints put the palm at the world origin facing
+down (palmar side toward -z): the simulator's inverse kinematics and arm motors drive the six like
+an arm, so the scripted tasks apply unchanged.
 
 Palm frame (the ``palm`` link): x from the wrist toward the knuckles, y toward the thumb, z out of
 the palmar side (the approach axis of a grasp). Each phalanx link's frame sits at its joint, with
