@@ -62,11 +62,44 @@ def render_depth_ids(
     H, W = camera.height, camera.width
     depth = np.full(H * W, np.inf, np.float32)
     ids = np.full(H * W, -1, np.int32)
+    for tri, b0, b1, b2, pix, tz, fid in _fragments(vertices_cam, faces, face_ids, camera, near, max_fragments,
+                                                     cull_backfaces):
+        zinv = b0 / tz[tri, 0] + b1 / tz[tri, 1] + b2 / tz[tri, 2]
+        zf = (1.0 / zinv).astype(np.float32)
+        # nearest fragment per pixel: a minimum scatter, then the id of the fragment that attained it
+        np.minimum.at(depth, pix, zf)
+        win = zf <= depth[pix]
+        ids[pix[win]] = fid[tri[win]]
+    return DepthRender(depth.reshape(H, W), ids.reshape(H, W))
+
+
+def render_coverage(
+    vertices_cam: np.ndarray,
+    faces: np.ndarray,
+    camera: Camera,
+    near: float = 0.02,
+    max_fragments: int = 20_000_000,
+    cull_backfaces: bool = False,
+) -> np.ndarray:
+    """(H, W) bool: the pixels any triangle covers, equal to ``render_depth_ids(...).mask`` (the
+    same fragments; no depth test, which a mask does not need). Arguments as there."""
+    H, W = camera.height, camera.width
+    cover = np.zeros(H * W, bool)
+    for _tri, _b0, _b1, _b2, pix, _tz, _fid in _fragments(vertices_cam, faces, np.zeros(len(faces), np.int32), camera,
+                                                          near, max_fragments, cull_backfaces):
+        cover[pix] = True
+    return cover.reshape(H, W)
+
+
+def _fragments(vertices_cam, faces, face_ids, camera, near, max_fragments, cull_backfaces):
+    """Yields, per chunk of faces, the fragments inside their triangle: (triangle index, the three
+    barycentric weights, flat pixel index) and the kept triangles' vertex depths and ids."""
+    H, W = camera.height, camera.width
     v = np.asarray(vertices_cam, np.float64)
     f = np.asarray(faces, np.int64)
     fid = np.asarray(face_ids, np.int32)
     if len(f) == 0:
-        return DepthRender(depth.reshape(H, W), ids.reshape(H, W))
+        return
     z = v[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
         u = camera.fx * v[:, 0] / z + camera.cx
@@ -96,13 +129,16 @@ def render_depth_ids(
         start = stop + 1
         if len(part) == 0:
             continue
-        _draw(part, tu, tv, tz, area, c0, r0, bw, bh, fid, W, depth, ids)
+        frag = _inside(part, tu, tv, area, c0, r0, bw, bh, W)
+        if frag is not None:
+            yield frag + (tz, fid)
         if start >= len(sel):
             break
-    return DepthRender(depth.reshape(H, W), ids.reshape(H, W))
 
 
-def _draw(part, tu, tv, tz, area, c0, r0, bw, bh, fid, W, depth, ids):
+def _inside(part, tu, tv, area, c0, r0, bw, bh, W):
+    """The fragments of the triangles ``part`` (every pixel of their bounding boxes) that pass the
+    edge-function test: (triangle index, b0, b1, b2, flat pixel index), or None when none does."""
     n = bw[part] * bh[part]
     total = int(n.sum())
     tri = np.repeat(part, n)
@@ -121,12 +157,5 @@ def _draw(part, tu, tv, tz, area, c0, r0, bw, bh, fid, W, depth, ids):
     eps = -1e-9
     inside = (b0 >= eps) & (b1 >= eps) & (b2 >= eps)
     if not inside.any():
-        return
-    tri, b0, b1, b2 = tri[inside], b0[inside], b1[inside], b2[inside]
-    pix = row[inside] * W + col[inside]
-    zinv = b0 / tz[tri, 0] + b1 / tz[tri, 1] + b2 / tz[tri, 2]
-    zf = (1.0 / zinv).astype(np.float32)
-    # nearest fragment per pixel: a minimum scatter, then the id of the fragment that attained it
-    np.minimum.at(depth, pix, zf)
-    win = zf <= depth[pix]
-    ids[pix[win]] = fid[tri[win]]
+        return None
+    return tri[inside], b0[inside], b1[inside], b2[inside], row[inside] * W + col[inside]

@@ -215,9 +215,11 @@ def prepare_inputs(episode: Episode, cfg: RobotExtractionConfig, dataset_root: s
 
 # ---------------------------------------------------------------------------------------- stage 5
 def render_robot(inp: EpisodeInputs, cfg: RobotExtractionConfig, robot_segmenter: Segmenter2D | None,
-                 timer: StageTimer | None = None) -> RobotMasks:
+                 timer: StageTimer | None = None, cache: dict | None = None) -> RobotMasks:
     """Stage 5: the robot rendered into every frame; with a robot segmenter, each render is
     shifted by the integer offset (within ``cfg.align_search_px``) that best matches the mask.
+    ``cache`` (one dict per episode, see ``RobotMeshes.render_mask``) lets a rerun after a
+    re-timing self-calibration reuse the renders of identical link poses.
 
     Raises:
         EpisodeSkipped: ``empty_robot_mask`` when the segmenter finds the robot in no frame.
@@ -230,7 +232,7 @@ def render_robot(inp: EpisodeInputs, cfg: RobotExtractionConfig, robot_segmenter
     ious = np.full(T, np.nan)
     with timer("5_render_robot"):
         for t in range(T):
-            rendered[t] = meshes.render(inp.kin, t, inp.camera, cfg.cull_backfaces).mask
+            rendered[t] = meshes.render_mask(inp.kin, t, inp.camera, cfg.cull_backfaces, cache)
     if robot_segmenter is None:
         return RobotMasks(rendered, None, shifts, ious)
     raw = rendered.copy()
@@ -283,6 +285,8 @@ class RobotSync:
             robot = dataclasses.replace(robot, joint_positions=sh(robot.joint_positions),
                                         gripper_state=sh(robot.gripper_state), gripper_width=sh(robot.gripper_width),
                                         ee_pose=sh(robot.ee_pose))
+        if self.shift_px == (0.0, 0.0):  # re-timed only: the camera stays as it is (bit for bit)
+            return dataclasses.replace(episode, robot=robot)
         st = episode.cameras[camera_name]
         cam = st.camera
         dy, dx = self.shift_px
@@ -669,7 +673,8 @@ def extract_robot_episode(episode: Episode, config: RobotExtractionConfig | None
     inp = prepare_inputs(episode, cfg, dataset_root, timer)
     if backends is None:
         backends = RobotBackends.preset("oracle_masks", episode, inp.stream.name)
-    masks = render_robot(inp, cfg, backends.robot_segmenter, timer)
+    render_cache: dict = {}
+    masks = render_robot(inp, cfg, backends.robot_segmenter, timer, render_cache)
     sync = RobotSync()
     for _ in range(cfg.self_calibration_rounds):
         with timer("5_self_calibrate"):
@@ -680,7 +685,7 @@ def extract_robot_episode(episode: Episode, config: RobotExtractionConfig | None
         sync = RobotSync(sync.time_offset + step.time_offset,
                          (sync.shift_px[0] + step.shift_px[0], sync.shift_px[1] + step.shift_px[1]), step.iou_by_offset)
         inp = prepare_inputs(episode, cfg, dataset_root, timer)
-        masks = render_robot(inp, cfg, backends.robot_segmenter, timer)
+        masks = render_robot(inp, cfg, backends.robot_segmenter, timer, render_cache)
     inp, scene = find_object_retrying(inp, masks, backends, cfg, timer)
     track = track_contact(inp, masks, scene, backends, cfg, timer)
     flow = contact_flow(inp, track, backends, cfg, timer)

@@ -9,7 +9,7 @@ import numpy as np
 
 from contactflow.core.camera import Camera
 from contactflow.extract.robot.kinematics import EpisodeKinematics
-from contactflow.geometry.zbuffer import DepthRender, render_depth_ids
+from contactflow.geometry.zbuffer import DepthRender, render_coverage, render_depth_ids
 
 
 @dataclass
@@ -51,10 +51,38 @@ class RobotMeshes:
         if len(self.faces) == 0:
             H, W = camera.height, camera.width
             return DepthRender(np.full((H, W), np.inf, np.float32), np.full((H, W), -1, np.int32))
-        T_cam = np.stack([camera.T_cam_world @ kin.link_poses[lk][t] for lk in self.links])  # (L, 4, 4)
-        R, p = T_cam[self.vertex_link, :3, :3], T_cam[self.vertex_link, :3, 3]
-        v_cam = np.einsum("vij,vj->vi", R, self.vertices) + p
+        v_cam = self._vertices_cam(self._link_cam_poses(kin, t, camera))
         return render_depth_ids(v_cam, self.faces, self.face_link, camera, cull_backfaces=cull_backfaces)
+
+    def render_mask(self, kin: EpisodeKinematics, t: int, camera: Camera, cull_backfaces: bool = False,
+                    cache: dict | None = None) -> np.ndarray:
+        """(H, W) bool robot pixels of frame ``t``: equal to ``render(...).mask``, without the depth
+        test. With ``cache`` (a dict kept by the caller for one robot), a frame whose link poses in
+        the camera (and intrinsics) equal, bit for bit, those of a frame rendered before reuses that
+        render (read-only): a re-timed episode shows the same poses at other frames."""
+        H, W = camera.height, camera.width
+        if len(self.faces) == 0:
+            return np.zeros((H, W), bool)
+        T_cam = self._link_cam_poses(kin, t, camera)
+        key = None
+        if cache is not None:
+            key = (T_cam.tobytes(), (camera.fx, camera.fy, camera.cx, camera.cy, H, W), bool(cull_backfaces))
+            hit = cache.get(key)
+            if hit is not None:
+                return hit
+        mask = render_coverage(self._vertices_cam(T_cam), self.faces, camera, cull_backfaces=cull_backfaces)
+        if key is not None:
+            mask.flags.writeable = False
+            cache[key] = mask
+        return mask
+
+    def _link_cam_poses(self, kin: EpisodeKinematics, t: int, camera: Camera) -> np.ndarray:
+        T_cam_world = camera.T_cam_world
+        return np.stack([T_cam_world @ kin.link_poses[lk][t] for lk in self.links])  # (L, 4, 4)
+
+    def _vertices_cam(self, T_cam: np.ndarray) -> np.ndarray:
+        R, p = T_cam[self.vertex_link, :3, :3], T_cam[self.vertex_link, :3, 3]
+        return np.einsum("vij,vj->vi", R, self.vertices) + p
 
 
 def shift_image(img: np.ndarray, dy: int, dx: int, fill) -> np.ndarray:
