@@ -137,8 +137,65 @@ def _fragments(vertices_cam, faces, face_ids, camera, near, max_fragments, cull_
 
 
 def _inside(part, tu, tv, area, c0, r0, bw, bh, W):
-    """The fragments of the triangles ``part`` (every pixel of their bounding boxes) that pass the
-    edge-function test: (triangle index, b0, b1, b2, flat pixel index), or None when none does."""
+    """The fragments of the triangles ``part`` that pass the edge-function test: (triangle index,
+    b0, b1, b2, flat pixel index), or None when none does.
+
+    The test runs on each row's span of candidate pixels, not the whole bounding box: along a
+    pixel row each barycentric weight is linear in the column, so each edge bounds the columns
+    where its weight can pass; the bound is widened by a rounding margin and one pixel (and not
+    applied where an edge is too flat in that row for it to be trusted), so every pixel the test
+    would pass stays a candidate, and the fragments and their order are those of the whole box.
+    """
+    eps = -1e-9
+    # rows: one entry per (triangle, bounding-box row)
+    nrow = bh[part]
+    rtri = np.repeat(part, nrow)
+    rfirst = np.repeat(np.cumsum(nrow) - nrow, nrow)
+    row = r0[rtri] + (np.arange(len(rtri), dtype=np.int64) - rfirst)
+    py = row.astype(np.float64)
+    u0, u1, u2 = tu[rtri, 0], tu[rtri, 1], tu[rtri, 2]
+    v0, v1, v2 = tv[rtri, 0], tv[rtri, 1], tv[rtri, 2]
+    ia = 1.0 / area[rtri]
+    size = (bw[rtri] + bh[rtri] + 2).astype(np.float64) ** 2
+    lo = c0[rtri].astype(np.float64)
+    hi = (c0[rtri] + bw[rtri] - 1).astype(np.float64)
+    a0 = (u1 * (v2 - py) - u2 * (v1 - py)) * ia
+    a1 = (u2 * (v0 - py) - u0 * (v2 - py)) * ia
+    edges = ((a0, v1 - v2), (a1, v2 - v0), (1.0 - a0 - a1, v0 - v1))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for alpha, dv in edges:  # weight = alpha + (dv * ia) * column, exactly in real arithmetic
+            beta = dv * ia
+            x = (eps - alpha) / beta
+            margin = 1e-6 + 1e-11 * size / np.abs(dv)
+            trusted = np.isfinite(x) & np.isfinite(margin)
+            lo = np.where(trusted & (beta > 0), np.maximum(lo, np.ceil(x - margin)), lo)
+            hi = np.where(trusted & (beta < 0), np.minimum(hi, np.floor(x + margin)), hi)
+    span = np.maximum(hi - lo + 1, 0).astype(np.int64)
+    total = int(span.sum())
+    if total == 0:
+        return None
+    keep = span > 0
+    rtri, row, span, lo = rtri[keep], row[keep], span[keep], lo[keep].astype(np.int64)
+    tri = np.repeat(rtri, span)
+    first = np.repeat(np.cumsum(span) - span, span)
+    col = np.repeat(lo, span) + (np.arange(total, dtype=np.int64) - first)
+    row = np.repeat(row, span)
+    px, py = col.astype(np.float64), row.astype(np.float64)
+    u0, u1, u2 = tu[tri, 0], tu[tri, 1], tu[tri, 2]
+    v0, v1, v2 = tv[tri, 0], tv[tri, 1], tv[tri, 2]
+    inv_area = 1.0 / area[tri]
+    b0 = ((u1 - px) * (v2 - py) - (u2 - px) * (v1 - py)) * inv_area
+    b1 = ((u2 - px) * (v0 - py) - (u0 - px) * (v2 - py)) * inv_area
+    b2 = 1.0 - b0 - b1
+    inside = (b0 >= eps) & (b1 >= eps) & (b2 >= eps)
+    if not inside.any():
+        return None
+    return tri[inside], b0[inside], b1[inside], b2[inside], row[inside] * W + col[inside]
+
+
+def _inside_whole_box(part, tu, tv, area, c0, r0, bw, bh, W):
+    """:func:`_inside` over every pixel of each bounding box (the plain definition; kept for the
+    equality test)."""
     n = bw[part] * bh[part]
     total = int(n.sum())
     tri = np.repeat(part, n)

@@ -106,9 +106,46 @@ def align_to_mask(rendered: np.ndarray, detected: np.ndarray, search_px: int) ->
     """The integer shift (dy, dx), |dy|, |dx| <= search_px, of the rendered mask that maximizes
     its IoU with the detected mask (ties: the smallest shift).
 
+    Each shift's IoU is counted on overlapping views of the two masks (no shifted copy): the
+    intersection of the overlap, and the union as the rendered pixels that stay in the searched
+    window plus the detected ones minus the intersection; the same numbers as
+    ``mask_iou(shift_image(...), ...)`` on the window.
+
     Returns:
         (dy, dx, iou) of the best shift.
     """
+    best = (0, 0, mask_iou(rendered, detected))
+    if search_px <= 0 or not rendered.any():
+        return best
+    both = rendered | detected
+    rows, cols = np.flatnonzero(both.any(1)), np.flatnonzero(both.any(0))
+    r0, r1 = max(int(rows[0]) - search_px, 0), int(rows[-1]) + search_px + 1
+    c0, c1 = max(int(cols[0]) - search_px, 0), int(cols[-1]) + search_px + 1
+    R, D = rendered[r0:r1, c0:c1], detected[r0:r1, c0:c1]
+    h, w = R.shape
+    n_det = int(np.count_nonzero(D))
+    ii = np.zeros((h + 1, w + 1), np.int64)  # integral image of R: the rendered pixels that stay in the window
+    np.cumsum(np.cumsum(R, 0), 1, out=ii[1:, 1:])
+    shifts = sorted(((dy, dx) for dy in range(-search_px, search_px + 1) for dx in range(-search_px, search_px + 1)),
+                    key=lambda s: (abs(s[0]) + abs(s[1]), s))
+    for dy, dx in shifts:
+        if abs(dy) >= h or abs(dx) >= w:
+            inter = kept = 0
+        else:
+            ys, yd = (slice(0, h - dy), slice(dy, h)) if dy >= 0 else (slice(-dy, h), slice(0, h + dy))
+            xs, xd = (slice(0, w - dx), slice(dx, w)) if dx >= 0 else (slice(-dx, w), slice(0, w + dx))
+            inter = int(np.count_nonzero(R[ys, xs] & D[yd, xd]))
+            kept = int(ii[ys.stop, xs.stop] - ii[ys.start, xs.stop] - ii[ys.stop, xs.start] + ii[ys.start, xs.start])
+        union = kept + n_det - inter
+        iou = 1.0 if union == 0 else float(inter / union)
+        if iou > best[2] + 1e-12:
+            best = (dy, dx, iou)
+    return best
+
+
+def align_to_mask_reference(rendered: np.ndarray, detected: np.ndarray, search_px: int) -> tuple[int, int, float]:
+    """:func:`align_to_mask` by shifting a copy of the window for every shift (the plain
+    definition; kept for the equality test)."""
     best = (0, 0, mask_iou(rendered, detected))
     if search_px <= 0 or not rendered.any():
         return best
