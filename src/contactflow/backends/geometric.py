@@ -152,14 +152,25 @@ class CroppedCloudSegmenter2D:
         H, W = frame.camera.height, frame.camera.width
         if box is None or frame.pointmap is None:
             return np.zeros((H, W), bool)
-        pts = frame.pointmap.reshape(-1, 3).astype(np.float64)
-        finite = np.isfinite(pts).all(1)
-        local = np.full_like(pts, np.inf)
-        local[finite] = transform_points(invert(box.T_world_box) @ frame.camera.T_world_cam, pts[finite])
+        pts = frame.pointmap.reshape(-1, 3)
+        T_box_cam = invert(box.T_world_box) @ frame.camera.T_world_cam
         half = np.asarray(box.extents) / 2
-        inside = (np.abs(local) <= half + self.margin).all(1)
-        inside &= local[:, 2] > -half[2] + self.floor_clearance
-        return inside.reshape(H, W)
+        grown = half + self.margin
+        # only points within the camera-frame extremes of the grown box's corners can be inside it
+        # (a box is convex); the test below decides, on those points only (NaN points fail both)
+        corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * grown
+        corners_cam = transform_points(invert(T_box_cam), corners)
+        slack = 1e-6 * (1.0 + float(np.abs(corners_cam).max()))
+        lo, hi = corners_cam.min(0) - slack, corners_cam.max(0) + slack
+        near = np.ones(len(pts), bool)
+        for k in range(3):
+            near &= (pts[:, k] >= lo[k]) & (pts[:, k] <= hi[k])
+        idx = np.flatnonzero(near)
+        local = transform_points(T_box_cam, pts[idx].astype(np.float64))
+        inside = (np.abs(local) <= grown).all(1) & (local[:, 2] > -half[2] + self.floor_clearance)
+        mask = np.zeros(H * W, bool)
+        mask[idx[inside]] = True
+        return mask.reshape(H, W)
 
 
 class GeometricInteractionFilter:
