@@ -105,14 +105,15 @@ def _fragments(vertices_cam, faces, face_ids, camera, near, max_fragments, cull_
         u = camera.fx * v[:, 0] / z + camera.cx
         w = camera.fy * v[:, 1] / z + camera.cy
     tz = z[f]
-    keep = (tz >= near).all(1)
+    keep = (tz[:, 0] >= near) & (tz[:, 1] >= near) & (tz[:, 2] >= near)
     tu, tv = u[f][keep], w[f][keep]
     tz, fid = tz[keep], fid[keep]
-    # pixel-center bounding boxes, clipped to the image
-    c0 = np.maximum(np.ceil(tu.min(1)), 0).astype(np.int64)
-    c1 = np.minimum(np.floor(tu.max(1)), W - 1).astype(np.int64)
-    r0 = np.maximum(np.ceil(tv.min(1)), 0).astype(np.int64)
-    r1 = np.minimum(np.floor(tv.max(1)), H - 1).astype(np.int64)
+    # pixel-center bounding boxes, clipped to the image (three-way minimum / maximum by columns:
+    # the same values as .min(1) / .max(1), without numpy's slow short-axis reduction)
+    c0 = np.maximum(np.ceil(np.minimum(np.minimum(tu[:, 0], tu[:, 1]), tu[:, 2])), 0).astype(np.int64)
+    c1 = np.minimum(np.floor(np.maximum(np.maximum(tu[:, 0], tu[:, 1]), tu[:, 2])), W - 1).astype(np.int64)
+    r0 = np.maximum(np.ceil(np.minimum(np.minimum(tv[:, 0], tv[:, 1]), tv[:, 2])), 0).astype(np.int64)
+    r1 = np.minimum(np.floor(np.maximum(np.maximum(tv[:, 0], tv[:, 1]), tv[:, 2])), H - 1).astype(np.int64)
     bw, bh = c1 - c0 + 1, r1 - r0 + 1
     ok = (bw > 0) & (bh > 0)
     area = (tu[:, 1] - tu[:, 0]) * (tv[:, 2] - tv[:, 0]) - (tu[:, 2] - tu[:, 0]) * (tv[:, 1] - tv[:, 0])
