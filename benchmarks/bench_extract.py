@@ -1,11 +1,20 @@
 """Robot contact-flow extraction throughput with the built-in backends, per stage.
 
-Cases: simulator episodes (320x240, Panda and Kuka-WSG50; oracle_masks, oracle_pose and geometric backends), run
-in this process (one core, BLAS at one thread). ``frames/s/core`` is the episode's frame count
-over the pipeline's wall time (every stage, excluding the one-time description loading that
-the per-process cache amortizes over a run); the per-stage rows give frames/s of each stage
-alone. Baseline measured in the same run: the robot render done by trimesh ray casting
-(embree when installed) on the same meshes and frames instead of the numpy z-buffer.
+Cases (320x240, Panda and Kuka-WSG50; oracle_masks, oracle_pose and geometric backends), run in
+this process, single-threaded (BLAS / OpenMP at one thread):
+
+- ``clean``: the scripted pick of 41 frames, no sensor noise (the historic case);
+- ``pick+noise`` / ``push+noise``: a varied pick / push (``contactflow simulate --varied``) with
+  the default sensor noise (``sim.noise.DEFAULT_NOISE``), where self-calibration re-times and
+  turns the camera and mask cleaning smooths noisy depth.
+
+``frames/s/core`` is the episode's frame count over the CPU time of this process
+(``time.process_time``, best of the repeats) spent in ``extract_robot_episode`` (every stage,
+excluding the one-time description loading the per-process cache amortizes over a run): on a
+shared machine CPU time, unlike wall time, does not count the time other jobs hold the core. The
+wall-clock rate is in the note. The per-stage rows give frames/s of each stage alone (stage wall
+time). Baseline measured in the same run: the robot render done by trimesh ray casting (embree
+when installed) on the same meshes and frames instead of the numpy z-buffer.
 """
 
 from __future__ import annotations
@@ -21,15 +30,27 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
 def _episodes(quick: bool):
+    """(case name, episode) pairs."""
+    import dataclasses
+
     from contactflow.sim import SimConfig, simulate_episode
+    from contactflow.sim.config import VARIED_TASKS
+    from contactflow.sim.noise import DEFAULT_NOISE, apply_sensor_noise
 
     embs = ("panda",) if quick else ("panda", "kuka_wsg50")
     frames = 17 if quick else 41
     # seeds whose 41-frame episode every backend set extracts to the end (Kuka seed 3's grasp comes too
     # late for oracle_masks: no_contact, which would time a skipped run)
     seeds = {"panda": 3, "kuka_wsg50": 4}
-    return [simulate_episode(SimConfig(embodiment=e, num_frames=frames, failure_rate=0.0, distractors=(0, 0)),
-                             seed=seeds[e]) for e in embs]
+    out = []
+    for e in embs:
+        out.append(("clean", simulate_episode(SimConfig(embodiment=e, num_frames=frames, failure_rate=0.0,
+                                                        distractors=(0, 0)), seed=seeds[e])))
+        for task in () if quick else ("pick", "push"):
+            cfg = SimConfig(embodiment=e, num_frames=frames, failure_rate=0.0, distractors=(0, 0),
+                            variation=dataclasses.replace(VARIED_TASKS, force_task=task))
+            out.append((f"{task}+noise", apply_sensor_noise(simulate_episode(cfg, seed=2), DEFAULT_NOISE, seed=2)))
+    return out
 
 
 def _raycast_render_seconds(ep, frames) -> float:
@@ -55,61 +76,69 @@ def _raycast_render_seconds(ep, frames) -> float:
     return time.perf_counter() - t0
 
 
-def _timed(fn, *args) -> float:
-    t0 = time.perf_counter()
-    fn(*args)
-    return time.perf_counter() - t0
+def _cpu_timed(fn, *args):
+    """(CPU seconds of this process, wall seconds, result) of one call."""
+    c0, t0 = time.process_time(), time.perf_counter()
+    res = fn(*args)
+    return time.process_time() - c0, time.perf_counter() - t0, res
 
 
 def run(quick: bool = False) -> list[dict]:
+    import dataclasses
+
     from contactflow.extract.robot import RobotBackends, RobotExtractionConfig, extract_robot_episode
+    from contactflow.extract.robot.baseline import kinematics_only_flow
     from contactflow.extract.robot.kinematics import episode_kinematics
 
     out = []
     cfg = RobotExtractionConfig()
-    for ep in _episodes(quick):
+    worst: dict = {}
+    for case, ep in _episodes(quick):
         T = ep.num_frames
+        cam = ep.camera_stream().camera
         episode_kinematics(ep.robot, cfg.mesh_source, cfg.decimate_cell)  # load + cache the description
-        for preset in ("oracle_masks",) if quick else ("oracle_masks", "oracle_pose", "geometric"):
-            best = None
-            for _ in range(1 if quick else 2):
-                t0 = time.perf_counter()
-                res = extract_robot_episode(ep, cfg, RobotBackends.preset(preset, ep))
-                dt = time.perf_counter() - t0
-                if best is None or dt < best[0]:
-                    best = (dt, res.timings)
-            dt, timings = best
+        ray = None
+        if case == "clean":
             sample = list(range(0, T, max(1, T // 8)))
             ray = _raycast_render_seconds(ep, sample) / len(sample)
-            ours_render = timings.get("5_render_robot", np.nan) / T
-            name = f"extract[{ep.robot.embodiment},{preset},{ep.camera_stream().camera.width}x" \
-                   f"{ep.camera_stream().camera.height}]"
-            out.append(result(f"{name} frames/s/core", T / dt, "frames/s", "robot render by trimesh ray casting alone",
-                              1.0 / ray, f"{T} frames; whole pipeline vs the ray-cast render of one frame"))
-            out.append(result(f"{name} render stage", 1.0 / ours_render, "frames/s",
-                              "trimesh ray casting (embree) render", 1.0 / ray, "numpy z-buffer, same meshes"))
+        for preset in ("oracle_masks",) if quick else ("oracle_masks", "oracle_pose", "geometric"):
+            extract_robot_episode(ep, cfg, RobotBackends.preset(preset, ep))  # warm-up
+            runs = [_cpu_timed(extract_robot_episode, ep, cfg, RobotBackends.preset(preset, ep))
+                    for _ in range(1 if quick else 3)]
+            cpu, wall, res = min(runs, key=lambda r: r[0])
+            timings = res.timings
+            name = f"extract[{ep.robot.embodiment},{preset},{case},{cam.width}x{cam.height}]"
+            key = (ep.robot.embodiment, preset)
+            worst[key] = min(worst.get(key, (np.inf, "")), (T / cpu, case))
+            if ray is not None:
+                out.append(result(f"{name} frames/s/core", T / cpu, "frames/s",
+                                  "robot render by trimesh ray casting alone (wall)", 1.0 / ray,
+                                  f"{T} frames, CPU time; wall {T / wall:.1f} frames/s; whole pipeline vs the "
+                                  "ray-cast render of one frame"))
+                ours_render = timings.get("5_render_robot", np.nan) / T
+                out.append(result(f"{name} render stage", 1.0 / ours_render, "frames/s",
+                                  "trimesh ray casting (embree) render", 1.0 / ray,
+                                  "numpy z-buffer (coverage only), same meshes; wall time"))
             if preset == "oracle_masks":
-                from contactflow.extract.robot.baseline import kinematics_only_flow
-
-                t0 = time.perf_counter()
-                kinematics_only_flow(ep)
-                dk = time.perf_counter() - t0
-                out.append(result(f"extract[{ep.robot.embodiment},kinematics_only] frames/s/core", T / dk, "frames/s",
-                                  "pipeline (oracle_masks)", T / dt, "the no-perception baseline"))
+                dk, _, _ = _cpu_timed(kinematics_only_flow, ep)
+                out.append(result(f"extract[{ep.robot.embodiment},kinematics_only,{case}] frames/s/core", T / dk,
+                                  "frames/s", "pipeline (oracle_masks)", T / cpu, "the no-perception baseline"))
             if preset != "oracle_pose":  # the mask cleaning's cost: the same episode without it, same run
-                import dataclasses
-
                 off = dataclasses.replace(cfg, mask_cleaning=None, refit_object_box=False)
-                d_off = min(_timed(extract_robot_episode, ep, off, RobotBackends.preset(preset, ep))
+                d_off = min(_cpu_timed(extract_robot_episode, ep, off, RobotBackends.preset(preset, ep))[0]
                             for _ in range(1 if quick else 2))
-                out.append(result(f"{name} frames/s/core with mask cleaning", T / dt, "frames/s",
+                out.append(result(f"{name} frames/s/core with mask cleaning", T / cpu, "frames/s",
                                   "the same pipeline without mask cleaning", T / d_off,
                                   "extract.robot.depth_filter: support / depth-edge rejection, smoothing, box refit"))
+            total = sum(timings.values())
             for stage, sec in sorted(timings.items()):
                 if stage in ("5_render_robot",) or sec <= 0:
                     continue
-                out.append(result(f"{name} stage {stage}", T / sec, "frames/s", "whole pipeline", T / dt,
-                                  f"{sec / dt:.0%} of the episode's time"))
+                out.append(result(f"{name} stage {stage}", T / sec, "frames/s", "whole pipeline (wall)", T / wall,
+                                  f"{sec / total:.0%} of the episode's stage time"))
+    for (emb, preset), (fps, case) in sorted(worst.items()):
+        out.append(result(f"extract[{emb},{preset}] slowest case frames/s/core", fps, "frames/s",
+                          "goal (issue 15 item 8)", 100.0, f"the slowest of the cases is {case}"))
     return out
 
 

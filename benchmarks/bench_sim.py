@@ -7,6 +7,16 @@ Baselines measured in the same run:
   simulator change can remove (physics, IK and ground truth come on top);
 - for two workers: the one-worker rate (the ratio is the multiprocessing speedup; ~2 on two
   idle cores, less on a shared machine; it includes the workers' start-up).
+
+On a shared machine the wall-clock ratio says little, so the CPU time is accounted too
+(``resource.getrusage`` of this process and of its finished children): CPU seconds per episode
+with one worker (in this process) and inside two workers, the workers' start-up (spawned
+interpreter, imports, pybullet client, the first episode's one-time loads: the children's CPU
+time beyond the one-worker episode time), the parent's CPU per episode while two workers run
+(receiving the episodes), and from these the speedup two workers would give on two idle cores:
+``n e1 / max(s + ceil(n / 2) e1, (C + P) / 2)`` (e1: CPU per episode with one worker; s: one
+worker's start-up; C, P: the children's and the parent's CPU with two workers). That last row
+is a projection from measured CPU times, not a measurement.
 """
 
 from __future__ import annotations
@@ -43,23 +53,53 @@ def _render_floor(frames: int) -> float:
     return frames / (time.perf_counter() - t0)
 
 
-def _episodes_fps(episodes: int, workers: int) -> float:
+def _cpu(who) -> float:
+    import resource
+
+    r = resource.getrusage(who)
+    return r.ru_utime + r.ru_stime
+
+
+def _episodes_run(episodes: int, workers: int) -> dict:
+    """Frames per wall second, and CPU seconds of this process and of its (joined) children."""
+    import resource
+
     from contactflow.sim.batch import simulate_many
 
-    t0 = time.perf_counter()
+    p0, c0, t0 = _cpu(resource.RUSAGE_SELF), _cpu(resource.RUSAGE_CHILDREN), time.perf_counter()
     frames = sum(ep.num_frames for ep in simulate_many(_config(), episodes, seed=0, workers=workers))
-    return frames / (time.perf_counter() - t0)
+    wall = time.perf_counter() - t0
+    return {"fps": frames / wall, "parent_cpu": _cpu(resource.RUSAGE_SELF) - p0,
+            "children_cpu": _cpu(resource.RUSAGE_CHILDREN) - c0}
 
 
 def run(quick: bool = False) -> list[dict]:
+    import math
+
     episodes = 2 if quick else 6
     floor = _render_floor(10 if quick else 40)
-    one = _episodes_fps(episodes, 1)
-    two = _episodes_fps(episodes, 2)
+    one = _episodes_run(episodes, 1)
+    two = _episodes_run(episodes, 2)
     note = f"{episodes} episodes of {_config().frame_count} frames, 320x240, physics 240 Hz, IK 60 Hz"
+    e1 = one["parent_cpu"] / episodes
+    # the children's CPU beyond the episodes' own: the two workers' start-up, one worker's share
+    start = max(0.0, (two["children_cpu"] - episodes * e1) / 2)
+    e2 = two["children_cpu"] / episodes
+    # two idle cores: the slower worker's start-up and episodes, and no less than all the CPU work
+    # (the workers' and the parent's) spread over the two cores
+    projected = episodes * e1 / max(start + math.ceil(episodes / 2) * e1,
+                                    (two["children_cpu"] + two["parent_cpu"]) / 2)
     return [
-        result("sim_frames_per_s_1_worker", one, "frames/s", "render-only floor (getCameraImage 320x240)", floor,
-               note),
-        result("sim_frames_per_s_2_workers", two, "frames/s", "1 worker", one,
-               note + "; includes spawning the workers"),
+        result("sim_frames_per_s_1_worker", one["fps"], "frames/s", "render-only floor (getCameraImage 320x240)",
+               floor, note + "; wall clock"),
+        result("sim_frames_per_s_2_workers", two["fps"], "frames/s", "1 worker", one["fps"],
+               note + "; includes spawning the workers; wall clock (meaningless on a loaded machine)"),
+        result("sim_cpu_s_per_episode_in_2_workers", e2, "s", "1 worker (in this process)", e1,
+               "CPU seconds per episode, start-up included (children's CPU / episodes)"),
+        result("sim_worker_startup_cpu_s", start, "s", "1 episode (1 worker)", e1,
+               "per worker: interpreter, imports, pybullet client, first episode's one-time loads"),
+        result("sim_parent_cpu_s_per_episode_2_workers", two["parent_cpu"] / episodes, "s", "1 episode (1 worker)", e1,
+               "the parent's serial share: pool start, receiving and unpickling each episode"),
+        result("sim_2_workers_projected_idle_speedup", projected, "x", "goal (issue 15 item 8)", 1.6,
+               "projection from the CPU times above for two idle cores, not a measured ratio"),
     ]
