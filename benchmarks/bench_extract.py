@@ -13,8 +13,10 @@ this process, single-threaded (BLAS / OpenMP at one thread):
 excluding the one-time description loading the per-process cache amortizes over a run): on a
 shared machine CPU time, unlike wall time, does not count the time other jobs hold the core. The
 wall-clock rate is in the note. The per-stage rows give frames/s of each stage alone (stage wall
-time). Baseline measured in the same run: the robot render done by trimesh ray casting (embree
-when installed) on the same meshes and frames instead of the numpy z-buffer.
+time). Baselines measured in the same run: for the clean case, the robot render done by trimesh
+ray casting (embree when installed; CPU time of all its threads) on the same meshes and frames
+instead of the numpy z-buffer; for the noisy cases, the same backend set on the clean case. The
+``slowest case`` rows are the goal's test (issue 15 item 8: >= 100 frames/s/core).
 """
 
 from __future__ import annotations
@@ -65,7 +67,7 @@ def _raycast_render_seconds(ep, frames) -> float:
     cam = ep.camera_stream().camera
     ii, jj = np.mgrid[0:cam.height, 0:cam.width]
     dirs = np.stack([(jj - cam.cx) / cam.fx, (ii - cam.cy) / cam.fy, np.ones(ii.shape)], -1).reshape(-1, 3)
-    t0 = time.perf_counter()
+    t0 = time.process_time()  # CPU time of all this process's threads (embree may use several)
     for t in frames:
         T = np.stack([cam.T_cam_world @ kin.link_poses[lk][t] for lk in meshes.links])
         v = np.einsum("vij,vj->vi", T[meshes.vertex_link, :3, :3], meshes.vertices) + T[meshes.vertex_link, :3, 3]
@@ -73,7 +75,7 @@ def _raycast_render_seconds(ep, frames) -> float:
         tri = mesh.ray.intersects_first(np.zeros_like(dirs), dirs)
         _ = meshes.face_link[np.maximum(tri, 0)]
     del transform_points
-    return time.perf_counter() - t0
+    return time.process_time() - t0
 
 
 def _cpu_timed(fn, *args):
@@ -93,6 +95,7 @@ def run(quick: bool = False) -> list[dict]:
     out = []
     cfg = RobotExtractionConfig()
     worst: dict = {}
+    clean: dict = {}
     for case, ep in _episodes(quick):
         T = ep.num_frames
         cam = ep.camera_stream().camera
@@ -111,14 +114,18 @@ def run(quick: bool = False) -> list[dict]:
             key = (ep.robot.embodiment, preset)
             worst[key] = min(worst.get(key, (np.inf, "")), (T / cpu, case))
             if ray is not None:
+                clean[key] = T / cpu
                 out.append(result(f"{name} frames/s/core", T / cpu, "frames/s",
-                                  "robot render by trimesh ray casting alone (wall)", 1.0 / ray,
+                                  "robot render by trimesh ray casting alone", 1.0 / ray,
                                   f"{T} frames, CPU time; wall {T / wall:.1f} frames/s; whole pipeline vs the "
                                   "ray-cast render of one frame"))
                 ours_render = timings.get("5_render_robot", np.nan) / T
                 out.append(result(f"{name} render stage", 1.0 / ours_render, "frames/s",
                                   "trimesh ray casting (embree) render", 1.0 / ray,
-                                  "numpy z-buffer (coverage only), same meshes; wall time"))
+                                  "numpy z-buffer (coverage only), same meshes; stage wall time vs CPU time"))
+            else:
+                out.append(result(f"{name} frames/s/core", T / cpu, "frames/s", "the same backend set, clean case",
+                                  clean.get(key, np.nan), f"{T} frames, CPU time; wall {T / wall:.1f} frames/s"))
             if preset == "oracle_masks":
                 dk, _, _ = _cpu_timed(kinematics_only_flow, ep)
                 out.append(result(f"extract[{ep.robot.embodiment},kinematics_only,{case}] frames/s/core", T / dk,
