@@ -27,7 +27,8 @@ def test_simulate_killed_mid_run_leaves_no_orphans_and_no_partial_dataset(tmp_pa
     workers: set[int] = set()
     while time.time() < deadline and proc.poll() is None:
         workers |= set(children(proc.pid))
-        if len(workers) >= 3:  # two workers + the resource tracker, and the workers are running
+        # one spawned worker (the main process simulates too) + the resource tracker, running
+        if len(workers) >= 2:
             time.sleep(2.0)
             break
         time.sleep(0.05)
