@@ -10,13 +10,13 @@ Baselines measured in the same run:
 
 On a shared machine the wall-clock ratio says little, so the CPU time is accounted too
 (``resource.getrusage`` of this process and of its finished children): CPU seconds per episode
-with one worker (in this process) and inside two workers, the workers' start-up (spawned
-interpreter, imports, pybullet client, the first episode's one-time loads: the children's CPU
-time beyond the one-worker episode time), the parent's CPU per episode while two workers run
-(receiving the episodes), and from these the speedup two workers would give on two idle cores:
-``n e1 / max(s + ceil(n / 2) e1, (C + P) / 2)`` (e1: CPU per episode with one worker; s: one
-worker's start-up; C, P: the children's and the parent's CPU with two workers). That last row
-is a projection from measured CPU times, not a measurement.
+with one worker (this process, warm), the extra CPU of the two-worker run (all its CPU, this
+process's and the spawned workers', beyond the episodes' own: spawned interpreters, imports,
+pybullet clients, first episodes' one-time loads, sending the episodes back), and from these
+the speedup two workers would give on two idle cores: ``n e1 / max((n e1 + X) / 2, ceil(n / 2)
+e1)`` (e1: CPU per episode with one worker; X: the extra CPU; the work spread evenly over the
+two cores, one process doing at least half the episodes). That last row is a projection from
+measured CPU times, not a measurement.
 """
 
 from __future__ import annotations
@@ -82,24 +82,19 @@ def run(quick: bool = False) -> list[dict]:
     two = _episodes_run(episodes, 2)
     note = f"{episodes} episodes of {_config().frame_count} frames, 320x240, physics 240 Hz, IK 60 Hz"
     e1 = one["parent_cpu"] / episodes
-    # the children's CPU beyond the episodes' own: the two workers' start-up, one worker's share
-    start = max(0.0, (two["children_cpu"] - episodes * e1) / 2)
-    e2 = two["children_cpu"] / episodes
-    # two idle cores: the slower worker's start-up and episodes, and no less than all the CPU work
-    # (the workers' and the parent's) spread over the two cores
-    projected = episodes * e1 / max(start + math.ceil(episodes / 2) * e1,
-                                    (two["children_cpu"] + two["parent_cpu"]) / 2)
+    total2 = two["children_cpu"] + two["parent_cpu"]
+    extra = max(0.0, total2 - episodes * e1)
+    projected = episodes * e1 / max((episodes * e1 + extra) / 2, math.ceil(episodes / 2) * e1)
     return [
         result("sim_frames_per_s_1_worker", one["fps"], "frames/s", "render-only floor (getCameraImage 320x240)",
                floor, note + "; wall clock"),
         result("sim_frames_per_s_2_workers", two["fps"], "frames/s", "1 worker", one["fps"],
-               note + "; includes spawning the workers; wall clock (meaningless on a loaded machine)"),
-        result("sim_cpu_s_per_episode_in_2_workers", e2, "s", "1 worker (in this process)", e1,
-               "CPU seconds per episode, start-up included (children's CPU / episodes)"),
-        result("sim_worker_startup_cpu_s", start, "s", "1 episode (1 worker)", e1,
-               "per worker: interpreter, imports, pybullet client, first episode's one-time loads"),
-        result("sim_parent_cpu_s_per_episode_2_workers", two["parent_cpu"] / episodes, "s", "1 episode (1 worker)", e1,
-               "the parent's serial share: pool start, receiving and unpickling each episode"),
+               note + "; includes starting the workers; wall clock (meaningless on a loaded machine)"),
+        result("sim_cpu_s_per_episode_2_workers", total2 / episodes, "s", "1 worker (in this process)", e1,
+               "all CPU of the two-worker run (this process + spawned workers) per episode"),
+        result("sim_extra_cpu_s_2_workers", extra, "s", "1 episode (1 worker)", e1,
+               "the two-worker run's CPU beyond its episodes': worker start-up (interpreter, imports, pybullet "
+               "client, first episode's one-time loads) and sending the episodes back"),
         result("sim_2_workers_projected_idle_speedup", projected, "x", "goal (issue 15 item 8)", 1.6,
                "projection from the CPU times above for two idle cores, not a measured ratio"),
     ]
