@@ -70,12 +70,14 @@ def test_simulated_dataset_reads_back_as_the_simulated_episode(tmp_path, capsys)
 
 
 @pytest.mark.slow
-def test_two_workers_give_the_same_episodes_as_one(tiny_config):
+@pytest.mark.parametrize("workers", [2, 3])
+def test_two_workers_give_the_same_episodes_as_one(tiny_config, workers):
     from contactflow.sim.batch import simulate_many
 
     cfg = tiny_config(width=32, height=24, objects=("lego", "cube_small"), failure_rate=0.5, force_failure_mode=None)
-    one = list(simulate_many(cfg, 3, seed=11, workers=1))
-    two = list(simulate_many(cfg, 3, seed=11, workers=2))
+    one = list(simulate_many(cfg, 4, seed=11, workers=1))
+    two = list(simulate_many(cfg, 4, seed=11, workers=workers))  # this process and workers - 1 spawned ones
+    assert [ep.episode_id for ep in two] == [f"sim_{i:06d}" for i in range(4)]
     for a, b in zip(one, two):
         assert a.episode_id == b.episode_id and a.metadata == b.metadata
         np.testing.assert_array_equal(a.cameras["exterior"].rgb.read_all(), b.cameras["exterior"].rgb.read_all())
