@@ -143,10 +143,10 @@ def _inside(part, tu, tv, area, c0, r0, bw, bh, W):
 
     The test runs on each row's span of candidate pixels, not the whole bounding box: along a
     pixel row each barycentric weight is linear in the column, so each edge bounds the columns
-    where its weight can pass; the bound is widened by a rounding margin and one pixel (and not
-    applied where an edge is too flat in that row for it to be trusted), so every pixel the test
-    would pass stays a candidate, and the fragments and their order are those of the whole box.
-    """
+    where its weight can pass; the bound is widened by a rounding margin far above the rounding
+    of either computation (and not applied where it is not finite: an edge parallel to the row),
+    so every pixel the test would pass stays a candidate, and the fragments and their order are
+    those of the whole box (``_inside_whole_box``)."""
     eps = -1e-9
     # rows: one entry per (triangle, bounding-box row)
     nrow = bh[part]
