@@ -12,10 +12,52 @@ from contactflow.core.camera import Camera
 from contactflow.core.transforms import invert, make_pose, transform_points
 from contactflow.extract.robot.kinematics import episode_kinematics
 from contactflow.extract.robot.pipeline import RobotSync
-from contactflow.extract.robot.render import RobotMeshes, align_to_mask, align_to_mask_reference, shift_image
+from contactflow.extract.robot.render import RobotMeshes, align_to_mask, mask_iou, shift_image
 from contactflow.extract.robot.scene import observe
 from contactflow.geometry import zbuffer
 from contactflow.geometry.zbuffer import render_coverage, render_depth_ids
+
+
+def _inside_whole_box(part, tu, tv, area, c0, r0, bw, bh, W):
+    """``zbuffer._inside`` by testing every pixel of each bounding box (the plain definition)."""
+    n = bw[part] * bh[part]
+    total = int(n.sum())
+    tri = np.repeat(part, n)
+    first = np.repeat(np.cumsum(n) - n, n)
+    k = np.arange(total, dtype=np.int64) - first
+    wb = bw[tri]
+    col = c0[tri] + k % wb
+    row = r0[tri] + k // wb
+    px, py = col.astype(np.float64), row.astype(np.float64)
+    u0, u1, u2 = tu[tri, 0], tu[tri, 1], tu[tri, 2]
+    v0, v1, v2 = tv[tri, 0], tv[tri, 1], tv[tri, 2]
+    inv_area = 1.0 / area[tri]
+    b0 = ((u1 - px) * (v2 - py) - (u2 - px) * (v1 - py)) * inv_area
+    b1 = ((u2 - px) * (v0 - py) - (u0 - px) * (v2 - py)) * inv_area
+    b2 = 1.0 - b0 - b1
+    eps = -1e-9
+    inside = (b0 >= eps) & (b1 >= eps) & (b2 >= eps)
+    if not inside.any():
+        return None
+    return tri[inside], b0[inside], b1[inside], b2[inside], row[inside] * W + col[inside]
+
+
+def align_to_mask_reference(rendered: np.ndarray, detected: np.ndarray, search_px: int) -> tuple[int, int, float]:
+    """``align_to_mask`` by shifting a copy of the window for every shift (the plain definition)."""
+    best = (0, 0, mask_iou(rendered, detected))
+    if search_px <= 0 or not rendered.any():
+        return best
+    rows, cols = np.nonzero(rendered | detected)
+    r0, r1 = max(rows.min() - search_px, 0), rows.max() + search_px + 1
+    c0, c1 = max(cols.min() - search_px, 0), cols.max() + search_px + 1
+    R, D = rendered[r0:r1, c0:c1], detected[r0:r1, c0:c1]
+    shifts = sorted(((dy, dx) for dy in range(-search_px, search_px + 1) for dx in range(-search_px, search_px + 1)),
+                    key=lambda s: (abs(s[0]) + abs(s[1]), s))
+    for dy, dx in shifts:
+        iou = mask_iou(shift_image(R, dy, dx, False), D)
+        if iou > best[2] + 1e-12:
+            best = (dy, dx, iou)
+    return best
 
 
 def _soup(rng, n, snap):
@@ -34,7 +76,7 @@ def test_row_spans_rasterize_the_same_fragments_as_whole_boxes(monkeypatch, snap
     rng = np.random.default_rng(7)
     soups = [_soup(rng, 200, snap) for _ in range(20)]
     fast = [render_depth_ids(v, f, np.arange(len(f)), cam) for v, f in soups]
-    monkeypatch.setattr(zbuffer, "_inside", zbuffer._inside_whole_box)
+    monkeypatch.setattr(zbuffer, "_inside", _inside_whole_box)
     plain = [render_depth_ids(v, f, np.arange(len(f)), cam) for v, f in soups]
     assert sum(int(r.mask.sum()) for r in plain) > 10000
     for a, b in zip(fast, plain):

@@ -146,7 +146,7 @@ def _inside(part, tu, tv, area, c0, r0, bw, bh, W):
     where its weight can pass; the bound is widened by a rounding margin far above the rounding
     of either computation (and not applied where it is not finite: an edge parallel to the row),
     so every pixel the test would pass stays a candidate, and the fragments and their order are
-    those of the whole box (``_inside_whole_box``)."""
+    those of testing every pixel of the boxes (tests/extract/test_extract_fast_paths.py)."""
     eps = -1e-9
     # rows: one entry per (triangle, bounding-box row)
     nrow = bh[part]
@@ -188,31 +188,6 @@ def _inside(part, tu, tv, area, c0, r0, bw, bh, W):
     b0 = ((u1 - px) * (v2 - py) - (u2 - px) * (v1 - py)) * inv_area
     b1 = ((u2 - px) * (v0 - py) - (u0 - px) * (v2 - py)) * inv_area
     b2 = 1.0 - b0 - b1
-    inside = (b0 >= eps) & (b1 >= eps) & (b2 >= eps)
-    if not inside.any():
-        return None
-    return tri[inside], b0[inside], b1[inside], b2[inside], row[inside] * W + col[inside]
-
-
-def _inside_whole_box(part, tu, tv, area, c0, r0, bw, bh, W):
-    """:func:`_inside` over every pixel of each bounding box (the plain definition; kept for the
-    equality test)."""
-    n = bw[part] * bh[part]
-    total = int(n.sum())
-    tri = np.repeat(part, n)
-    first = np.repeat(np.cumsum(n) - n, n)
-    k = np.arange(total, dtype=np.int64) - first
-    wb = bw[tri]
-    col = c0[tri] + k % wb
-    row = r0[tri] + k // wb
-    px, py = col.astype(np.float64), row.astype(np.float64)
-    u0, u1, u2 = tu[tri, 0], tu[tri, 1], tu[tri, 2]
-    v0, v1, v2 = tv[tri, 0], tv[tri, 1], tv[tri, 2]
-    inv_area = 1.0 / area[tri]
-    b0 = ((u1 - px) * (v2 - py) - (u2 - px) * (v1 - py)) * inv_area
-    b1 = ((u2 - px) * (v0 - py) - (u0 - px) * (v2 - py)) * inv_area
-    b2 = 1.0 - b0 - b1
-    eps = -1e-9
     inside = (b0 >= eps) & (b1 >= eps) & (b2 >= eps)
     if not inside.any():
         return None

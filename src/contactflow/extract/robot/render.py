@@ -141,22 +141,3 @@ def align_to_mask(rendered: np.ndarray, detected: np.ndarray, search_px: int) ->
         if iou > best[2] + 1e-12:
             best = (dy, dx, iou)
     return best
-
-
-def align_to_mask_reference(rendered: np.ndarray, detected: np.ndarray, search_px: int) -> tuple[int, int, float]:
-    """:func:`align_to_mask` by shifting a copy of the window for every shift (the plain
-    definition; kept for the equality test)."""
-    best = (0, 0, mask_iou(rendered, detected))
-    if search_px <= 0 or not rendered.any():
-        return best
-    rows, cols = np.nonzero(rendered | detected)
-    r0, r1 = max(rows.min() - search_px, 0), rows.max() + search_px + 1
-    c0, c1 = max(cols.min() - search_px, 0), cols.max() + search_px + 1
-    R, D = rendered[r0:r1, c0:c1], detected[r0:r1, c0:c1]
-    shifts = sorted(((dy, dx) for dy in range(-search_px, search_px + 1) for dx in range(-search_px, search_px + 1)),
-                    key=lambda s: (abs(s[0]) + abs(s[1]), s))
-    for dy, dx in shifts:
-        iou = mask_iou(shift_image(R, dy, dx, False), D)
-        if iou > best[2] + 1e-12:
-            best = (dy, dx, iou)
-    return best
