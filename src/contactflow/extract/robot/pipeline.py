@@ -732,6 +732,8 @@ def extract_robot_episode(episode: Episode, config: RobotExtractionConfig | None
         with timer("5_self_calibrate"):
             step = self_calibrate(inp, masks, cfg)
         if not step.needed:
+            if not sync.iou_by_offset:  # nothing corrected: keep the scores that said so
+                sync = dataclasses.replace(sync, iou_by_offset=step.iou_by_offset)
             break
         episode = step.apply(episode, inp.stream.name)
         sync = RobotSync(sync.time_offset + step.time_offset,
