@@ -48,6 +48,12 @@ class Box3D:
         outside = np.maximum(np.abs(local) - np.asarray(self.extents) / 2, 0.0)
         return np.linalg.norm(outside, axis=1)
 
+    def signed_distance(self, points_world: np.ndarray) -> np.ndarray:
+        """(N,) distance of world points to the box surface, negative inside, meters."""
+        local = transform_points(invert(self.T_world_box), np.asarray(points_world, np.float64).reshape(-1, 3))
+        q = np.abs(local) - np.asarray(self.extents, float) / 2
+        return np.where((q <= 0).all(1), q.max(1), np.linalg.norm(np.maximum(q, 0.0), axis=1))
+
     def closest_surface_points(self, points_world: np.ndarray) -> np.ndarray:
         """(N, 3) the point of the box surface nearest to each (N, 3) world point."""
         half = np.asarray(self.extents, float) / 2

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from contactflow.backends.protocols import Box3D
 from contactflow.core.camera import Camera
 from contactflow.core.transforms import transform_points
 from contactflow.extract.robot.kinematics import EpisodeKinematics
@@ -162,15 +163,7 @@ def finger_mask_shifted(render_mask: np.ndarray, shift: tuple[int, int]) -> np.n
     return render_mask if (dy, dx) == (0, 0) else shift_image(render_mask, dy, dx, False)
 
 
-def _signed_box_distance(box, points_world: np.ndarray) -> np.ndarray:
-    """(N,) distance to the box surface, negative inside (meters)."""
-    local = transform_points(np.linalg.inv(np.asarray(box.T_world_box, float)), np.asarray(points_world, float))
-    q = np.abs(local) - np.asarray(box.extents, float) / 2
-    outside = np.linalg.norm(np.maximum(q, 0.0), axis=1)
-    return np.where((q <= 0).all(1), q.max(1), outside)
-
-
-def finger_presses(box, samples_now: np.ndarray, samples_next: np.ndarray, contact_distance: float,
+def finger_presses(box: Box3D, samples_now: np.ndarray, samples_next: np.ndarray, contact_distance: float,
                    min_approach: float = 5e-4) -> bool:
     """Whether an open finger pushes into the object box rather than passing beside it.
 
@@ -184,9 +177,9 @@ def finger_presses(box, samples_now: np.ndarray, samples_next: np.ndarray, conta
         box: the object's box in this frame.
         samples_now, samples_next: (S, 3) the finger's surface samples at this and the next frame.
     """
-    d_now = _signed_box_distance(box, samples_now)
+    d_now = box.signed_distance(samples_now)
     near = d_now <= contact_distance
     if not near.any():
         return False
-    d_next = _signed_box_distance(box, np.asarray(samples_next)[near])
+    d_next = box.signed_distance(np.asarray(samples_next)[near])
     return bool(np.median(d_next - d_now[near]) < -min_approach)

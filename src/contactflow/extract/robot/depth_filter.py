@@ -17,10 +17,11 @@ it is) and reads nothing but the frame's depth, the mask, the robot mask and the
    non-robot pixel within ``edge_radius_px`` pixels lies on the far side of a depth
    discontinuity (a flip or a mixed pixel behind the object's edge). Robot pixels (dilated by
    one pixel) do not count as the near side: the object next to a finger in front of it stays.
-3. **Smoothing**: the kept pixels' depth is replaced by the mean depth of the kept pixels within
-   ``smooth_radius_px`` that are within ``smooth_tolerance`` of it (a box-window bilateral
-   filter restricted to the object), which divides independent per-pixel noise by up to the
-   window's side length; on a clean planar surface it changes nothing.
+3. **Smoothing**: each kept pixel's depth is replaced by the value of a plane fitted to the kept
+   pixels of its ``smooth_radius_px`` window, fitted twice (the second time only to the pixels
+   within 2.5 sigma of the first fit, sigma the depth's own noise from median second
+   differences, capped at ``smooth_tolerance``); a pixel farther than that from the fit keeps
+   its depth. On clean planar faces it changes nothing.
 
 :func:`refit_object_box` fits the object's upright box to the cleaned points, keeping the
 detector's floor (the box bottom).
@@ -235,9 +236,8 @@ def clean_object_points(obs: FrameObservation, mask: np.ndarray, robot_mask: np.
         keep &= ~behind
     if int(keep.sum()) < params.min_kept:
         return CleanedPoints(obs, mask)
-    new = np.where(keep, d, np.nan)
-    if params.smooth_radius_px:
-        new = np.where(keep, _smoothed(d, keep, params.smooth_radius_px, params.smooth_tolerance), np.nan)
+    kept_depth = _smoothed(d, keep, params.smooth_radius_px, params.smooth_tolerance) if params.smooth_radius_px else d
+    new = np.where(keep, kept_depth, np.nan)
     depth = np.array(obs.depth, np.float32, copy=True)
     roi = depth[r0:r1, c0:c1]
     roi[m] = new[m].astype(np.float32)

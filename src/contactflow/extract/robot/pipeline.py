@@ -347,22 +347,13 @@ def sync_by_depth(inp: EpisodeInputs, masks: RobotMasks, cfg: RobotExtractionCon
     if n <= 0 or T <= 2 * n + 2:
         return RobotSync()
     big = masks.rendered.reshape(T, -1).sum(1) >= cfg.qc_min_pixels
-    observed = {}
-
-    def obs_depth(t):
-        if t not in observed:
-            observed[t] = np.asarray(inp.stream.depth[t], np.float32)
-        return observed[t]
-
+    frames = [t for t in range(n, T - n) if big[t]]
+    observed = [np.asarray(inp.stream.depth[t], np.float32) for t in range(T)]
+    on = {t: np.isfinite(masks.depth[t]) for t in frames}
     scores = {}
     for k in range(-n, n + 1):
-        vals = []
-        for t in range(n, T - n):
-            if not big[t]:
-                continue
-            on = np.isfinite(masks.depth[t])
-            d_obs = obs_depth(t + k)[on]
-            vals.append(float(np.mean(np.abs(d_obs - masks.depth[t][on]) < cfg.sync_depth_tolerance)))
+        vals = [float(np.mean(np.abs(observed[t + k][on[t]] - masks.depth[t][on[t]]) < cfg.sync_depth_tolerance))
+                for t in frames]
         scores[k] = float(np.mean(vals)) if vals else 0.0
     best = max(scores, key=lambda k: (scores[k] - (0.0 if k == 0 else cfg.sync_min_gain), -abs(k)))
     return RobotSync(int(best), (0.0, 0.0), {str(k): round(v, 4) for k, v in scores.items()})
@@ -584,17 +575,18 @@ def track_contact(inp: EpisodeInputs, masks: RobotMasks, scene: ObjectScene, bac
                 wrist_moved(inp.kin.grip[t], gs.first_contact[1], cfg.lock_motion):
             _start_carry(inp, gs, track, t, len(fingers))
             continue
-        # an open gripper about to close (within 3 frames) moves its fingers into the object for
-        # the grasp, not a push
-        closing = not closed and bool(inp.closed[t + 1:t + 4].any())
+        # open gripper: observed points only, unless cfg.open_box_rule gives a finger that presses
+        # into the object the box rule too; not in the 3 frames before closing (the fingers then
+        # move into the object for the grasp, not a push)
+        observed_only = not closed and (not cfg.open_box_rule or bool(inp.closed[t + 1:t + 4].any()))
         with timer("7_object_now"):
             now = _object_now(inp, masks, scene, backends, gs, t, cfg)
         if now is None:
             continue
         with timer("7_contact"):
             fp, track.roles[t] = frame_contact(inp, masks, fingers, now[0], gs.obj, now[1], t, gs.phase_id, cfg,
-                                               observed_only=not closed and not (cfg.open_box_rule and not closing),
-                                               pressing_only=not closed and cfg.open_box_rule)
+                                               observed_only=observed_only,
+                                               pressing_only=not closed and not observed_only)
         if not len(fp):
             continue
         track.frames[t] = fp
