@@ -1,5 +1,6 @@
 #!/bin/bash
-# The demo models v4 (session 6, 2026-12-16: v3 trained for a second cosine cycle), from nothing to the committed checkpoints and their numbers.
+# The demo models v5 (session 8, 2026-12-24: v4 trained for a third cosine cycle on 900 fresh episodes), from nothing
+# to the committed checkpoints and their numbers (the v4 steps first, then the v5 block).
 # Run on the shared 2-core CPU machine (no GPU), from the repository root with the venv active.
 # W is a scratch folder (it was /work/d17 for data and latents, /work/s6 for the v3 runs); two trainings ran
 # side by side (~18 min each, 1 thread each). v2 (session 5) was the same with preset tiny_pca (velocity
@@ -28,13 +29,23 @@ for r in cf nocf sil; do
   contactflow train $W/runs/$r/final/train_config.json --set weights=$W/runs/$r/final --set seed=1 \
       --set data.source=$W/train_close --set data.latents_dir=$W/latents_pca --set output_dir=$W/runs/${r}2 --json
 done
-# packaged with their default sampler steps: 1 (the lever table in docs/model.md); the log holds both cycles
-for r in cf:demo_contactflow nocf:demo_no_control sil:demo_silhouette; do
-  cat $W/runs/${r%%:*}/train_log.jsonl $W/runs/${r%%:*}2/train_log.jsonl > $W/train_log.jsonl
-  contactflow demo-model package --final $W/runs/${r%%:*}2/final --dest $M/${r##*:} --steps 1 \
-      --file $W/train_log.jsonl --file $W/runs/${r%%:*}2/final/train_config.json
+# v5: a third cosine cycle of 4,000 steps from the v4 weights, fresh optimizer, seed 2, on 900 fresh episodes
+# (seeds 2000-2899, 12 min to simulate) encoded with the same codec; the three ran side by side (~26 min). Our run
+# started from the committed v4 folders (weights=$M/demo_<r>, stored in float16) with --set time_limit_s=5400.
+contactflow demo-model data --framing close --out $W/train_v5 --episodes 900 --first-seed 2000
+for r in cf nocf sil; do
+  extra="--set data.latents_dir=$W/latents_v5"; [ $r = cf ] && extra="--precompute-latents $W/latents_v5"
+  contactflow train $W/runs/${r}2/final/train_config.json --set weights=$W/runs/${r}2/final --set seed=2 \
+      --set data.source=$W/train_v5 --set output_dir=$W/runs/${r}3 --set max_steps=4000 $extra --json
 done
-# held-out numbers (docs/results/model_demo_heldout) and the object-carry table (docs/results/model_carry/results_v4.*)
+# packaged with their default sampler steps: 1 (the lever table in docs/model.md); the log holds all three cycles
+for r in cf:demo_contactflow nocf:demo_no_control sil:demo_silhouette; do
+  cat $W/runs/${r%%:*}/train_log.jsonl $W/runs/${r%%:*}2/train_log.jsonl $W/runs/${r%%:*}3/train_log.jsonl > $W/train_log.jsonl
+  contactflow demo-model package --final $W/runs/${r%%:*}3/final --dest $M/${r##*:} --steps 1 \
+      --file $W/train_log.jsonl --file $W/runs/${r%%:*}3/final/train_config.json
+done
+# held-out numbers (docs/results/model_demo_heldout) and the object-carry table (docs/results/model_carry/results_v5.*;
+# that run also had --model "contact flow v4=<the v4 demo_contactflow>")
 contactflow demo-model evaluate --model "contact flow=$M/demo_contactflow" --model "robot silhouette=$M/demo_silhouette" \
     --model "no contact flow=$M/demo_no_control" --heldout $W/sim_heldout --out $W/eval_heldout \
     --decode direct --decode first_frame_residual --decode first_frame_composite --vae-reference
