@@ -59,3 +59,7 @@ for e in panda kuka_wsg50; do
       "first frame only=demo_no_control" --scenes 30 --embodiment $e --policy-eval --save $W/verify_save \
       --checkpoint $W/vck --out $W/verify_$e.json
 done
+# Measured after v5, not committed (docs/model.md, "Measured after v5"): a fourth 4,000-step cycle from runs/<r>3/final,
+# seed 3, on seeds 3000-3899 (train_v6, latents_v6), the three models plus contact flow with --set object_weight=20
+# (output runs/cf4_ow20); packaged like v5 into a scratch folder and measured with evaluate-carry (with
+# --model "contact flow v5=$M/demo_contactflow") and the verify loop above.
