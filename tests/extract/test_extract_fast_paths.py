@@ -28,18 +28,7 @@ def _inside_whole_box(part, tu, tv, area, c0, r0, bw, bh, W):
     wb = bw[tri]
     col = c0[tri] + k % wb
     row = r0[tri] + k // wb
-    px, py = col.astype(np.float64), row.astype(np.float64)
-    u0, u1, u2 = tu[tri, 0], tu[tri, 1], tu[tri, 2]
-    v0, v1, v2 = tv[tri, 0], tv[tri, 1], tv[tri, 2]
-    inv_area = 1.0 / area[tri]
-    b0 = ((u1 - px) * (v2 - py) - (u2 - px) * (v1 - py)) * inv_area
-    b1 = ((u2 - px) * (v0 - py) - (u0 - px) * (v2 - py)) * inv_area
-    b2 = 1.0 - b0 - b1
-    eps = -1e-9
-    inside = (b0 >= eps) & (b1 >= eps) & (b2 >= eps)
-    if not inside.any():
-        return None
-    return tri[inside], b0[inside], b1[inside], b2[inside], row[inside] * W + col[inside]
+    return zbuffer.edge_test(tri, row, col, tu, tv, area, W)
 
 
 def align_to_mask_reference(rendered: np.ndarray, detected: np.ndarray, search_px: int) -> tuple[int, int, float]:

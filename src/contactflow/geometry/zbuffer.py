@@ -16,6 +16,8 @@ import numpy as np
 
 from contactflow.core.camera import Camera
 
+EDGE_EPS = -1e-9  # a fragment is inside when its three barycentric weights are all >= this
+
 
 @dataclass(frozen=True)
 class DepthRender:
@@ -147,7 +149,6 @@ def _inside(part, tu, tv, area, c0, r0, bw, bh, W):
     of either computation (and not applied where it is not finite: an edge parallel to the row),
     so every pixel the test would pass stays a candidate, and the fragments and their order are
     those of testing every pixel of the boxes (tests/extract/test_extract_fast_paths.py)."""
-    eps = -1e-9
     # rows: one entry per (triangle, bounding-box row)
     nrow = bh[part]
     rtri = np.repeat(part, nrow)
@@ -166,7 +167,7 @@ def _inside(part, tu, tv, area, c0, r0, bw, bh, W):
     with np.errstate(divide="ignore", invalid="ignore"):
         for alpha, dv in edges:  # weight = alpha + (dv * ia) * column, exactly in real arithmetic
             beta = dv * ia
-            x = (eps - alpha) / beta
+            x = (EDGE_EPS - alpha) / beta
             margin = 1e-6 + 1e-11 * size / np.abs(dv)
             trusted = np.isfinite(x) & np.isfinite(margin)
             lo = np.where(trusted & (beta > 0), np.maximum(lo, np.ceil(x - margin)), lo)
@@ -180,7 +181,13 @@ def _inside(part, tu, tv, area, c0, r0, bw, bh, W):
     tri = np.repeat(rtri, span)
     first = np.repeat(np.cumsum(span) - span, span)
     col = np.repeat(lo, span) + (np.arange(total, dtype=np.int64) - first)
-    row = np.repeat(row, span)
+    return edge_test(tri, np.repeat(row, span), col, tu, tv, area, W)
+
+
+def edge_test(tri, row, col, tu, tv, area, W):
+    """The candidate fragments (triangle ``tri`` at pixel ``row``, ``col``) inside their triangle:
+    (triangle index, b0, b1, b2, flat pixel index) of those whose three barycentric weights are
+    all >= :data:`EDGE_EPS`, or None when none is."""
     px, py = col.astype(np.float64), row.astype(np.float64)
     u0, u1, u2 = tu[tri, 0], tu[tri, 1], tu[tri, 2]
     v0, v1, v2 = tv[tri, 0], tv[tri, 1], tv[tri, 2]
@@ -188,7 +195,7 @@ def _inside(part, tu, tv, area, c0, r0, bw, bh, W):
     b0 = ((u1 - px) * (v2 - py) - (u2 - px) * (v1 - py)) * inv_area
     b1 = ((u2 - px) * (v0 - py) - (u0 - px) * (v2 - py)) * inv_area
     b2 = 1.0 - b0 - b1
-    inside = (b0 >= eps) & (b1 >= eps) & (b2 >= eps)
+    inside = (b0 >= EDGE_EPS) & (b1 >= EDGE_EPS) & (b2 >= EDGE_EPS)
     if not inside.any():
         return None
     return tri[inside], b0[inside], b1[inside], b2[inside], row[inside] * W + col[inside]
