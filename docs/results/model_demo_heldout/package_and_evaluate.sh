@@ -59,7 +59,22 @@ for e in panda kuka_wsg50; do
       "first frame only=demo_no_control" --scenes 30 --embodiment $e --policy-eval --save $W/verify_save \
       --checkpoint $W/vck --out $W/verify_$e.json
 done
-# Measured after v5, not committed (docs/model.md, "Measured after v5"): a fourth 4,000-step cycle from runs/<r>3/final,
-# seed 3, on seeds 3000-3899 (train_v6, latents_v6), the three models plus contact flow with --set object_weight=20
-# (output runs/cf4_ow20); packaged like v5 into a scratch folder and measured with evaluate-carry (with
-# --model "contact flow v5=$M/demo_contactflow") and the verify loop above.
+# v6 (session 9): a fourth 4,000-step cosine cycle from the v5 weights (runs/<r>3/final), seed 3, on 900 more fresh
+# episodes (seeds 3000-3899), the cube's pixels weighted x20 instead of x5. The contact-flow run is session 8's lever run
+# (beside three x5 fourth cycles, ~40 min); the two baselines ran in session 9 beside a contact-flow run with
+# --set object_weight=50 (~25 min; a lever measured and not committed, docs/model.md)
+contactflow demo-model data --framing close --out $W/train_v6 --episodes 900 --first-seed 3000
+for r in cf nocf sil; do
+  extra="--set data.latents_dir=$W/latents_v6"; [ $r = cf ] && extra="--precompute-latents $W/latents_v6"
+  contactflow train $W/runs/${r}3/final/train_config.json --set weights=$W/runs/${r}3/final --set seed=3 \
+      --set object_weight=20 --set data.source=$W/train_v6 --set output_dir=$W/runs/${r}4 --set max_steps=4000 $extra --json
+done
+for r in cf:demo_contactflow nocf:demo_no_control sil:demo_silhouette; do
+  cat $W/runs/${r%%:*}/train_log.jsonl $W/runs/${r%%:*}2/train_log.jsonl $W/runs/${r%%:*}3/train_log.jsonl \
+      $W/runs/${r%%:*}4/train_log.jsonl > $W/train_log.jsonl
+  contactflow demo-model package --final $W/runs/${r%%:*}4/final --dest $M/${r##*:} --steps 1 \
+      --file $W/train_log.jsonl --file $W/runs/${r%%:*}4/final/train_config.json
+done
+# then the three measurements above (evaluate, evaluate-carry, verify); the v6 carry table (results_v6.*) also had
+# --model "contact flow, object weight 50=<that run, packaged>" --model "contact flow v5=<v5 folder>"
+# --model "robot silhouette v5=<v5 folder>"; verify wrote docs/results/verify/v6_*.json
