@@ -44,3 +44,23 @@ def test_the_committed_codec_round_trip_passes_the_trackers_bar(tmp_path):
     rt = r["per_clip"][0]["VAE round trip (cf)"]
     assert rt["n_visible"] >= 8
     assert rt["detection_rate"] >= 0.95 and rt["centroid_error_px"] <= 2.0, rt
+
+
+def test_guidance_reaches_the_model_and_zero_guidance_is_the_model_without_control(tmp_path):
+    """`--guidance g` is classifier-free guidance on the control: g = 0 leaves only the pass with the
+    control zeroed, so it must score exactly as imagining the same clip from an all-zero control."""
+    held = _heldout(tmp_path, 1002)
+    model = ContactFlowWorldModel.from_pretrained(MODELS_DIR / "demo_contactflow")
+    clips = carry_clips(held, 64, 64)
+    unguided = evaluate_carry({"cf": model}, clips, steps=1, progress=False, vae_reference=False)
+    zero = evaluate_carry({"cf": model}, clips, steps=1, progress=False, vae_reference=False, guidance=0.0)
+    no_control = evaluate_carry({"cf": model}, [{**c, "control": c["control"] * 0} for c in clips], steps=1,
+                                progress=False, vae_reference=False)
+    assert zero["settings"]["guidance"] == 0.0 and unguided["settings"]["guidance"] == 1.0
+    assert zero["per_clip"][0]["cf"] == no_control["per_clip"][0]["cf"]
+    assert zero["per_clip"][0]["cf"] != unguided["per_clip"][0]["cf"]
+    out = tmp_path / "eval"
+    assert main(["demo-model", "evaluate-carry", "--model", f"cf={MODELS_DIR / 'demo_contactflow'}",
+                 "--heldout", f"panda={held}", "--out", str(out), "--guidance", "2", "--no-progress"]) == 0
+    assert json.loads((out / "results.json").read_text())["panda"]["settings"]["guidance"] == 2.0
+    assert "guidance 2)" in (out / "results.md").read_text()

@@ -101,6 +101,7 @@ def register(subparsers) -> None:
     c.add_argument("--out", required=True, help="results directory (results.json, results.md, strips)")
     c.add_argument("--size", type=int, default=64, help="clip height = width (pixels)")
     c.add_argument("--steps", type=int, default=None, help=C.STEPS_HELP)
+    c.add_argument("--guidance", type=float, default=1.0, help="classifier-free guidance on the control")
     c.add_argument("--clips", type=int, default=None, help="at most this many clips per embodiment")
     c.add_argument("--batch", type=int, default=8, help="clips imagined per batched call")
     c.add_argument("--threads", type=int, default=1, help="torch CPU threads")
@@ -172,6 +173,7 @@ def run_evaluate_carry(args) -> int:
     C.int_in("--steps", args.steps, 1, 10_000, allow_none=True)
     C.int_in("--size", args.size, 16, 1024)
     C.int_in("--batch", args.batch, 1, 1024)
+    C.finite("--guidance", args.guidance, 0.0, 100.0)
     torch.set_num_threads(args.threads)
     models, sources = _load_models(args.model)
     out = Path(args.out)
@@ -182,7 +184,8 @@ def run_evaluate_carry(args) -> int:
             raise ValidationError("--heldout", "LABEL=DATASET", repr(spec))
         label, path = spec.split("=", 1)
         clips = carry_clips(path, args.size, args.size, max_clips=args.clips)
-        r = evaluate_carry(models, clips, sources, steps=args.steps, batch=args.batch, progress=not args.no_progress)
+        r = evaluate_carry(models, clips, sources, steps=args.steps, batch=args.batch, progress=not args.no_progress,
+                           guidance=args.guidance)
         videos = r.pop("videos")
         save_strip(out / f"strip_{label}_{clips[0]['episode_id']}.png",
                    {"ground truth": clips[0]["rgb"], **{k: v[0] for k, v in videos.items()}})
@@ -190,6 +193,8 @@ def run_evaluate_carry(args) -> int:
                                                                   (s.split("=", 1) for s in args.model)})
         results[label] = r
         steps = steps_label(models, args.steps)
+        if args.guidance != 1.0:
+            steps += f", guidance {args.guidance:g}"
         md.append(f"### {label} ({len(clips)} held-out clips, {args.size}x{args.size}, {steps})\n\n"
                   + carry_table(r) + "\n")
         atomic_write_json(out / "results.json", json_ready(results))

@@ -113,8 +113,10 @@ def score_clip(pred: np.ndarray, clip: dict) -> tuple[dict, object]:
 
 
 def evaluate_carry(models: dict, clips: list[dict], control_sources: dict | None = None, steps: int | None = None,
-                   seed: int = 0, batch: int = 8, vae_reference: bool = True, progress: bool = True) -> dict:
-    """Score models (name -> ContactFlowWorldModel) on prepared clips (:func:`carry_clips`).
+                   seed: int = 0, batch: int = 8, vae_reference: bool = True, progress: bool = True,
+                   guidance: float = 1.0) -> dict:
+    """Score models (name -> ContactFlowWorldModel) on prepared clips (:func:`carry_clips`); ``guidance`` is
+    classifier-free guidance on the control (1 = none; see ``ContactFlowWorldModel.imagine``).
 
     Returns:
         ``{"summary": {row: {"per_clip": {metric: Estimate}, "per_frame": {...}}}, "per_clip": [...],
@@ -130,7 +132,7 @@ def evaluate_carry(models: dict, clips: list[dict], control_sources: dict | None
             chunk = clips[i:i + batch]
             # one batched call: one first frame and one control video per clip
             out.extend(m.imagine(np.stack([c["rgb"][0] for c in chunk]), np.stack([c[key] for c in chunk]),
-                                 steps=steps, seed=seed + i))
+                                 steps=steps, seed=seed + i, guidance=guidance))
         preds[name] = out
     preds["copy frame 0"] = [np.repeat(c["rgb"][:1], len(c["rgb"]), axis=0) for c in clips]
     if vae_reference:
@@ -158,6 +160,7 @@ def evaluate_carry(models: dict, clips: list[dict], control_sources: dict | None
         summary[name] = s
     return {"summary": summary, "per_clip": per_clip, "videos": preds,
             "settings": {"steps": {name: m.resolve_steps(steps) for name, m in models.items()}, "seed": seed,
+                         "guidance": guidance,
                          "clips": len(clips), "decode": "direct",
                          "contact_flow": "simulator ground truth (contact_patch)"}}
 
