@@ -10,6 +10,7 @@ from contactflow.core.errors import FileFormatError, ValidationError
 
 MAX_SEED = 2**32
 STEPS_HELP = "sampling steps (default: the model's own, from its manifest; the demo models' is in their model card)"
+GUIDANCE_HELP = "classifier-free guidance on the control (1 = none)"
 
 
 def int_in(flag: str, value, lo: int, hi: int | None = None, allow_none: bool = False):

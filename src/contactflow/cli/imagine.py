@@ -57,7 +57,7 @@ def register(subparsers) -> None:
     p.add_argument("--frames", type=int, help="clip length 4k+1 (default: the model preset's)")
     p.add_argument("--prompt", default=None)
     p.add_argument("--steps", type=int, default=None, help=C.STEPS_HELP)
-    p.add_argument("--guidance", type=float, default=1.0, help="classifier-free guidance on the control")
+    p.add_argument("--guidance", type=float, default=1.0, help=C.GUIDANCE_HELP)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--splat-radius", type=int, default=0)
     p.add_argument("--decode", default="direct", choices=DECODE_MODES,

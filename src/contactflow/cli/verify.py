@@ -44,7 +44,7 @@ def register(subparsers) -> None:
     p.add_argument("--threshold", type=float, default=0.5, help="minimum judge confidence to accept (default 0.5)")
     p.add_argument("--steps", type=int, default=None, help=C.STEPS_HELP)
     p.add_argument("--decode", default="direct", choices=DECODE_MODES, help="how imagined latents become frames")
-    p.add_argument("--guidance", type=float, default=1.0, help="classifier-free guidance on the control")
+    p.add_argument("--guidance", type=float, default=1.0, help=C.GUIDANCE_HELP)
     p.add_argument("--judge", default="color", choices=("color", "openai", "gemini"),
                    help="color: the built-in object-tracking judge; openai: an OpenAI-compatible /chat/completions "
                         "VLM; gemini: Gemini's REST API")
