@@ -78,3 +78,21 @@ done
 # then the three measurements above (evaluate, evaluate-carry, verify); the v6 carry table (results_v6.*) also had
 # --model "contact flow, object weight 50=<that run, packaged>" --model "contact flow v5=<v5 folder>"
 # --model "robot silhouette v5=<v5 folder>"; verify wrote docs/results/verify/v6_*.json
+# v7 (session 9): a fifth 4,000-step cosine cycle from the v6 weights (runs/<r>4/final), seed 4, on 900 more fresh
+# episodes (seeds 4000-4899), object weight x20 as in v6; the contact-flow run first (alone, --set num_threads=2,
+# ~11 min, 0.16 s/step), then the two baselines side by side (~16 min, one thread each)
+contactflow demo-model data --framing close --out $W/train_v7 --episodes 900 --first-seed 4000
+for r in cf nocf sil; do
+  extra="--set data.latents_dir=$W/latents_v7"; [ $r = cf ] && extra="--precompute-latents $W/latents_v7"
+  contactflow train $W/runs/${r}4/final/train_config.json --set weights=$W/runs/${r}4/final --set seed=4 \
+      --set data.source=$W/train_v7 --set output_dir=$W/runs/${r}5 --set max_steps=4000 $extra --json
+done
+for r in cf:demo_contactflow nocf:demo_no_control sil:demo_silhouette; do
+  cat $W/runs/${r%%:*}/train_log.jsonl $W/runs/${r%%:*}2/train_log.jsonl $W/runs/${r%%:*}3/train_log.jsonl \
+      $W/runs/${r%%:*}4/train_log.jsonl $W/runs/${r%%:*}5/train_log.jsonl > $W/train_log.jsonl
+  contactflow demo-model package --final $W/runs/${r%%:*}5/final --dest $M/${r##*:} --steps 1 \
+      --file $W/train_log.jsonl --file $W/runs/${r%%:*}5/final/train_config.json
+done
+# then the three measurements above (evaluate, evaluate-carry, verify); the v7 carry table (results_v7.*) also had
+# --model "contact flow v6=<v6 folder>" --model "robot silhouette v6=<v6 folder>" --model "first frame only v6=<v6 folder>";
+# verify wrote docs/results/verify/v7_*.json
