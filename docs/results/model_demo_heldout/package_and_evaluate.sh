@@ -29,21 +29,32 @@ for r in cf nocf sil; do
   contactflow train $W/runs/$r/final/train_config.json --set weights=$W/runs/$r/final --set seed=1 \
       --set data.source=$W/train_close --set data.latents_dir=$W/latents_pca --set output_dir=$W/runs/${r}2 --json
 done
-# v5: a third cosine cycle of 4,000 steps from the v4 weights, fresh optimizer, seed 2, on 900 fresh episodes
-# (seeds 2000-2899, 12 min to simulate) encoded with the same codec; the three ran side by side (~26 min). Our run
-# started from the committed v4 folders (weights=$M/demo_<r>, stored in float16) with --set time_limit_s=5400.
-contactflow demo-model data --framing close --out $W/train_v5 --episodes 900 --first-seed 2000
-for r in cf nocf sil; do
-  extra="--set data.latents_dir=$W/latents_v5"; [ $r = cf ] && extra="--precompute-latents $W/latents_v5"
-  contactflow train $W/runs/${r}2/final/train_config.json --set weights=$W/runs/${r}2/final --set seed=2 \
-      --set data.source=$W/train_v5 --set output_dir=$W/runs/${r}3 --set max_steps=4000 $extra --json
-done
-# packaged with their default sampler steps: 1 (the lever table in docs/model.md); the log holds all three cycles
-for r in cf:demo_contactflow nocf:demo_no_control sil:demo_silhouette; do
-  cat $W/runs/${r%%:*}/train_log.jsonl $W/runs/${r%%:*}2/train_log.jsonl $W/runs/${r%%:*}3/train_log.jsonl > $W/train_log.jsonl
-  contactflow demo-model package --final $W/runs/${r%%:*}3/final --dest $M/${r##*:} --steps 1 \
-      --file $W/train_log.jsonl --file $W/runs/${r%%:*}3/final/train_config.json
-done
+# v5-v7: cosine cycles of 4,000 steps, each from the previous cycle's weights with a fresh optimizer, on 900 fresh
+# episodes (12 min to simulate) encoded with the same codec. fresh_cycle N SEED FIRST_EPISODE [--set ...] trains
+# cycle N of the three models (runs/<r>N from runs/<r>N-1; data train_vN+2); package_cycle N packages them with the
+# loss log of cycles 1..N and their default sampler steps: 1 (the lever table in docs/model.md)
+fresh_cycle() {
+  local n=$1 seed=$2 first=$3 v=$(($1 + 2)); shift 3
+  contactflow demo-model data --framing close --out $W/train_v$v --episodes 900 --first-seed $first
+  for r in cf nocf sil; do
+    extra="--set data.latents_dir=$W/latents_v$v"; [ $r = cf ] && extra="--precompute-latents $W/latents_v$v"
+    contactflow train $W/runs/$r$((n - 1))/final/train_config.json --set weights=$W/runs/$r$((n - 1))/final \
+        --set seed=$seed --set data.source=$W/train_v$v --set output_dir=$W/runs/$r$n --set max_steps=4000 "$@" $extra --json
+  done
+}
+package_cycle() {
+  local n=$1 logs
+  for r in cf:demo_contactflow nocf:demo_no_control sil:demo_silhouette; do
+    logs=$W/runs/${r%%:*}/train_log.jsonl; for i in $(seq 2 $n); do logs="$logs $W/runs/${r%%:*}$i/train_log.jsonl"; done
+    cat $logs > $W/train_log.jsonl
+    contactflow demo-model package --final $W/runs/${r%%:*}$n/final --dest $M/${r##*:} --steps 1 \
+        --file $W/train_log.jsonl --file $W/runs/${r%%:*}$n/final/train_config.json
+  done
+}
+# v5 (session 8): cycle 3, seed 2, seeds 2000-2899; the three ran side by side (~26 min). Our run started from the
+# committed v4 folders (weights=$M/demo_<r>, stored in float16) with --set time_limit_s=5400.
+fresh_cycle 3 2 2000
+package_cycle 3
 # held-out numbers (docs/results/model_demo_heldout) and the object-carry table (docs/results/model_carry/results_v5.*;
 # that run also had --model "contact flow v4=<the v4 demo_contactflow>")
 contactflow demo-model evaluate --model "contact flow=$M/demo_contactflow" --model "robot silhouette=$M/demo_silhouette" \
@@ -59,40 +70,18 @@ for e in panda kuka_wsg50; do
       "first frame only=demo_no_control" --scenes 30 --embodiment $e --policy-eval --save $W/verify_save \
       --checkpoint $W/vck --out $W/verify_$e.json
 done
-# v6 (session 9): a fourth 4,000-step cosine cycle from the v5 weights (runs/<r>3/final), seed 3, on 900 more fresh
-# episodes (seeds 3000-3899), the cube's pixels weighted x20 instead of x5. The contact-flow run is session 8's lever run
-# (beside three x5 fourth cycles, ~40 min); the two baselines ran in session 9 beside a contact-flow run with
-# --set object_weight=50 (~25 min; a lever measured and not committed, docs/model.md)
-contactflow demo-model data --framing close --out $W/train_v6 --episodes 900 --first-seed 3000
-for r in cf nocf sil; do
-  extra="--set data.latents_dir=$W/latents_v6"; [ $r = cf ] && extra="--precompute-latents $W/latents_v6"
-  contactflow train $W/runs/${r}3/final/train_config.json --set weights=$W/runs/${r}3/final --set seed=3 \
-      --set object_weight=20 --set data.source=$W/train_v6 --set output_dir=$W/runs/${r}4 --set max_steps=4000 $extra --json
-done
-for r in cf:demo_contactflow nocf:demo_no_control sil:demo_silhouette; do
-  cat $W/runs/${r%%:*}/train_log.jsonl $W/runs/${r%%:*}2/train_log.jsonl $W/runs/${r%%:*}3/train_log.jsonl \
-      $W/runs/${r%%:*}4/train_log.jsonl > $W/train_log.jsonl
-  contactflow demo-model package --final $W/runs/${r%%:*}4/final --dest $M/${r##*:} --steps 1 \
-      --file $W/train_log.jsonl --file $W/runs/${r%%:*}4/final/train_config.json
-done
-# then the three measurements above (evaluate, evaluate-carry, verify); the v6 carry table (results_v6.*) also had
-# --model "contact flow, object weight 50=<that run, packaged>" --model "contact flow v5=<v5 folder>"
-# --model "robot silhouette v5=<v5 folder>"; verify wrote docs/results/verify/v6_*.json
-# v7 (session 9): a fifth 4,000-step cosine cycle from the v6 weights (runs/<r>4/final), seed 4, on 900 more fresh
-# episodes (seeds 4000-4899), object weight x20 as in v6; the contact-flow run first (alone, --set num_threads=2,
-# ~11 min, 0.16 s/step), then the two baselines side by side (~16 min, one thread each)
-contactflow demo-model data --framing close --out $W/train_v7 --episodes 900 --first-seed 4000
-for r in cf nocf sil; do
-  extra="--set data.latents_dir=$W/latents_v7"; [ $r = cf ] && extra="--precompute-latents $W/latents_v7"
-  contactflow train $W/runs/${r}4/final/train_config.json --set weights=$W/runs/${r}4/final --set seed=4 \
-      --set data.source=$W/train_v7 --set output_dir=$W/runs/${r}5 --set max_steps=4000 $extra --json
-done
-for r in cf:demo_contactflow nocf:demo_no_control sil:demo_silhouette; do
-  cat $W/runs/${r%%:*}/train_log.jsonl $W/runs/${r%%:*}2/train_log.jsonl $W/runs/${r%%:*}3/train_log.jsonl \
-      $W/runs/${r%%:*}4/train_log.jsonl $W/runs/${r%%:*}5/train_log.jsonl > $W/train_log.jsonl
-  contactflow demo-model package --final $W/runs/${r%%:*}5/final --dest $M/${r##*:} --steps 1 \
-      --file $W/train_log.jsonl --file $W/runs/${r%%:*}5/final/train_config.json
-done
-# then the three measurements above (evaluate, evaluate-carry, verify); the v7 carry table (results_v7.*) also had
-# --model "contact flow v6=<v6 folder>" --model "robot silhouette v6=<v6 folder>" --model "first frame only v6=<v6 folder>";
-# verify wrote docs/results/verify/v7_*.json
+# v6 (session 9): cycle 4, seed 3, seeds 3000-3899, the cube's pixels weighted x20 instead of x5. The contact-flow
+# run is session 8's lever run (beside three x5 fourth cycles, ~40 min); the two baselines ran in session 9 beside a
+# contact-flow run with --set object_weight=50 (~25 min; a lever measured and not committed, docs/model.md). Then the
+# three measurements above; the v6 carry table (results_v6.*) also had --model "contact flow, object weight 50=<that
+# run, packaged>" --model "contact flow v5=<v5 folder>" --model "robot silhouette v5=<v5 folder>"; verify wrote
+# docs/results/verify/v6_*.json
+fresh_cycle 4 3 3000 --set object_weight=20
+package_cycle 4
+# v7 (session 9): cycle 5, seed 4, seeds 4000-4899, object weight x20 (inherited from cycle 4's config); the
+# contact-flow run first (alone, --set num_threads=2, ~11 min, 0.16 s/step), then the two baselines side by side (~16
+# min, one thread each). Then the three measurements above; the v7 carry table (results_v7.*) also had
+# --model "contact flow v6=<v6 folder>" --model "robot silhouette v6=<v6 folder>" --model "first frame only v6=<v6
+# folder>"; verify wrote docs/results/verify/v7_*.json
+fresh_cycle 5 4 4000
+package_cycle 5
