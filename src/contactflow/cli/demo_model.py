@@ -192,10 +192,8 @@ def run_evaluate_carry(args) -> int:
         r["settings"].update(heldout=path, size=args.size, models={k: str(v) for k, v in
                                                                   (s.split("=", 1) for s in args.model)})
         results[label] = r
-        steps = steps_label(models, args.steps)
-        if args.guidance != 1.0:
-            steps += f", guidance {args.guidance:g}"
-        md.append(f"### {label} ({len(clips)} held-out clips, {args.size}x{args.size}, {steps})\n\n"
+        sampling = steps_label(models, args.steps) + (f", guidance {args.guidance:g}" if args.guidance != 1.0 else "")
+        md.append(f"### {label} ({len(clips)} held-out clips, {args.size}x{args.size}, {sampling})\n\n"
                   + carry_table(r) + "\n")
         atomic_write_json(out / "results.json", json_ready(results))
         (out / "results.md").write_text("\n".join(md))
