@@ -42,12 +42,12 @@ fresh_cycle() {
         --set seed=$seed --set data.source=$W/train_v$v --set output_dir=$W/runs/$r$n --set max_steps=4000 "$@" $extra --json
   done
 }
-package_cycle() {
-  local n=$1 logs
+package_cycle() {  # package_cycle N [DEST]: DEST defaults to the committed models' folder $M
+  local n=$1 dest=${2:-$M} logs
   for r in cf:demo_contactflow nocf:demo_no_control sil:demo_silhouette; do
     logs=$W/runs/${r%%:*}/train_log.jsonl; for i in $(seq 2 $n); do logs="$logs $W/runs/${r%%:*}$i/train_log.jsonl"; done
     cat $logs > $W/train_log.jsonl
-    contactflow demo-model package --final $W/runs/${r%%:*}$n/final --dest $M/${r##*:} --steps 1 \
+    contactflow demo-model package --final $W/runs/${r%%:*}$n/final --dest $dest/${r##*:} --steps 1 \
         --file $W/train_log.jsonl --file $W/runs/${r%%:*}$n/final/train_config.json
   done
 }
@@ -85,3 +85,22 @@ package_cycle 4
 # folder>"; verify wrote docs/results/verify/v7_*.json
 fresh_cycle 5 4 4000
 package_cycle 5
+# cycles 6 and 7 (session 10): a lever measured and NOT committed (v7 stays the release; docs/model.md, "a sixth
+# and a seventh cycle"): the same x20 cycle twice more for the three models, seed 5 on seeds 5000-5899, then seed 6
+# on seeds 6000-6899 (our runs paired the trainings side by side, cf6+sil6, nocf6+cf7, sil7+nocf7, one thread each,
+# ~17 min per pair), packaged outside the repository; then the carry run with the nine rows v9 / v8 / v7
+# (docs/results/model_carry/levers_cycles67.*) and verify with the three v9 folders (levers_cycles67_verify.json)
+fresh_cycle 6 5 5000
+package_cycle 6 $W/v8
+fresh_cycle 7 6 6000
+package_cycle 7 $W/v9
+contactflow demo-model evaluate-carry --model "contact flow v9=$W/v9/demo_contactflow" --model "robot silhouette v9=$W/v9/demo_silhouette" \
+    --model "first frame only v9=$W/v9/demo_no_control" --model "contact flow v8=$W/v8/demo_contactflow" \
+    --model "robot silhouette v8=$W/v8/demo_silhouette" --model "first frame only v8=$W/v8/demo_no_control" \
+    --model "contact flow v7=$M/demo_contactflow" --model "robot silhouette v7=$M/demo_silhouette" \
+    --model "first frame only v7=$M/demo_no_control" --heldout panda=$W/heldout_close_panda \
+    --heldout kuka_wsg50=$W/heldout_close_kuka_wsg50 --out $W/carry_cycles67 --clips 30
+for e in panda kuka_wsg50; do
+  contactflow verify --model "contact flow=$W/v9/demo_contactflow" "robot silhouette=$W/v9/demo_silhouette" \
+      "first frame only=$W/v9/demo_no_control" --scenes 30 --embodiment $e --policy-eval --out $W/verify_v9_$e.json
+done
