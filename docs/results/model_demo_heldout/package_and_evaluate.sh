@@ -85,6 +85,19 @@ package_cycle 4
 # folder>"; verify wrote docs/results/verify/v7_*.json
 fresh_cycle 5 4 4000
 package_cycle 5
+# rows SUFFIX DIR appends the three --model rows of one generation (labels "contact flow$SUFFIX", ...) to ROWS;
+# lever_measure NAME DIR runs the carry table of ROWS, then verify with the three models in DIR on the same 30 x 6
+# candidates per embodiment
+rows() { ROWS+=(--model "contact flow$1=$2/demo_contactflow" --model "robot silhouette$1=$2/demo_silhouette"
+                --model "first frame only$1=$2/demo_no_control"); }
+lever_measure() {
+  contactflow demo-model evaluate-carry "${ROWS[@]}" --heldout panda=$W/heldout_close_panda \
+      --heldout kuka_wsg50=$W/heldout_close_kuka_wsg50 --out $W/carry_$1 --clips 30
+  for e in panda kuka_wsg50; do
+    contactflow verify --model "contact flow=$2/demo_contactflow" "robot silhouette=$2/demo_silhouette" \
+        "first frame only=$2/demo_no_control" --scenes 30 --embodiment $e --policy-eval --out $W/verify_$1_$e.json
+  done
+}
 # cycles 6 and 7 (session 10): a lever measured and NOT committed (v7 stays the release; docs/model.md, "a sixth
 # and a seventh cycle"): the same x20 cycle twice more for the three models, seed 5 on seeds 5000-5899, then seed 6
 # on seeds 6000-6899 (our runs paired the trainings side by side, cf6+sil6, nocf6+cf7, sil7+nocf7, one thread each,
@@ -94,13 +107,12 @@ fresh_cycle 6 5 5000
 package_cycle 6 $W/v8
 fresh_cycle 7 6 6000
 package_cycle 7 $W/v9
-contactflow demo-model evaluate-carry --model "contact flow v9=$W/v9/demo_contactflow" --model "robot silhouette v9=$W/v9/demo_silhouette" \
-    --model "first frame only v9=$W/v9/demo_no_control" --model "contact flow v8=$W/v8/demo_contactflow" \
-    --model "robot silhouette v8=$W/v8/demo_silhouette" --model "first frame only v8=$W/v8/demo_no_control" \
-    --model "contact flow v7=$M/demo_contactflow" --model "robot silhouette v7=$M/demo_silhouette" \
-    --model "first frame only v7=$M/demo_no_control" --heldout panda=$W/heldout_close_panda \
-    --heldout kuka_wsg50=$W/heldout_close_kuka_wsg50 --out $W/carry_cycles67 --clips 30
-for e in panda kuka_wsg50; do
-  contactflow verify --model "contact flow=$W/v9/demo_contactflow" "robot silhouette=$W/v9/demo_silhouette" \
-      "first frame only=$W/v9/demo_no_control" --scenes 30 --embodiment $e --policy-eval --out $W/verify_v9_$e.json
+ROWS=(); rows " v9" $W/v9; rows " v8" $W/v8; rows " v7" $M; lever_measure cycles67 $W/v9
+# weight averaging (session 10): a lever measured and NOT committed (docs/model.md, "averaging the weights of the
+# last three cycles"): each model's networks averaged over the ends of cycles 5, 6 and 7, then the same two measurements
+# (docs/results/model_carry/levers_average.*, levers_average_verify.json)
+for r in cf:demo_contactflow nocf:demo_no_control sil:demo_silhouette; do
+  contactflow demo-model package --final $W/runs/${r%%:*}7/final --average $W/runs/${r%%:*}6/final \
+      --average $W/runs/${r%%:*}5/final --dest $W/averaged/${r##*:} --steps 1
 done
+ROWS=(); rows ", averaged" $W/averaged; rows " v7" $M; lever_measure averaged $W/averaged

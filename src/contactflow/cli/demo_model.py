@@ -74,6 +74,10 @@ def register(subparsers) -> None:
     k.add_argument("--dest", required=True)
     k.add_argument("--vae-from", help="checkpoint whose (decoder-fine-tuned) VAE replaces the model's")
     k.add_argument("--file", action="append", default=[], help="extra file copied next to the model")
+    k.add_argument("--average", action="append", default=[], metavar="DIR",
+                   help="a checkpoint of the same training lineage (same preset, control and codec) whose backbone "
+                        "and branch weights are averaged with --final's (uniform mean, as in stochastic weight "
+                        "averaging); repeat for more")
     k.add_argument("--steps", type=int, default=None,
                    help="the model's default sampling steps (manifest sampling.steps; default: keep the trained "
                         "model's, else 30): what it was evaluated with")
@@ -149,7 +153,8 @@ def run_vae(args) -> int:
 def run_package(args) -> int:
     C.int_in("--steps", args.steps, 1, 10_000, allow_none=True)
     sampling = None if args.steps is None else {"steps": args.steps}
-    print(package_model(args.final, args.dest, args.vae_from, tuple(args.file), sampling=sampling))
+    print(package_model(args.final, args.dest, args.vae_from, tuple(args.file), sampling=sampling,
+                        average=tuple(args.average)))
     return 0
 
 

@@ -34,8 +34,52 @@ def checkpoint_control_source(path: Path) -> str:
     return data.get("control_source", "contact_flow")
 
 
+AVERAGED_NETWORKS = ("transformer", "branch", "transformer_2", "branch_2")
+
+
+def average_weights(model: ContactFlowWorldModel, path: str | Path, others: tuple) -> None:
+    """Replace ``model``'s networks by the uniform mean of its own weights and those of ``others``.
+
+    The averaging of checkpoints of one training lineage (the ends of successive cosine cycles, as
+    in stochastic weight averaging): backbone and branch (and a second expert's) are averaged in
+    float32; the codec, text encoder and scheduler stay ``model``'s. ``path`` names ``model`` in
+    errors.
+
+    Raises:
+        ValidationError: another checkpoint has another preset, control, codec (VAE weights) or
+            network layout (parameter names or shapes).
+    """
+    from contactflow.model.dataset import vae_fingerprint
+
+    control, codec = checkpoint_control_source(Path(path)), vae_fingerprint(model.vae)
+    sums = {name: {k: v.detach().float().clone() for k, v in getattr(model, name).state_dict().items()}
+            for name in AVERAGED_NETWORKS if getattr(model, name, None) is not None}
+    for other_path in others:
+        other = ContactFlowWorldModel.from_pretrained(other_path)
+        checks = [("preset", model.preset.name, other.preset.name),
+                  ("control", control, checkpoint_control_source(Path(other_path))),
+                  ("codec (VAE weights)", codec, vae_fingerprint(other.vae))]
+        for what, mine, theirs in checks:
+            if mine != theirs:
+                raise ValidationError(f"average {other_path}", f"the {what} of {path}: {mine}", theirs)
+        for name, acc in sums.items():
+            state = getattr(other, name).state_dict()
+            layout = {k: tuple(v.shape) for k, v in state.items()}
+            if layout != {k: tuple(v.shape) for k, v in acc.items()}:
+                raise ValidationError(f"average {other_path}", f"the {name} layout of {path}",
+                                      "other parameter names or shapes")
+            for k, v in state.items():
+                acc[k] += v.float()
+    n = 1 + len(others)
+    for name, acc in sums.items():
+        net = getattr(model, name)
+        dtypes = {k: v.dtype for k, v in net.state_dict().items()}
+        net.load_state_dict({k: (v / n).to(dtypes[k]) for k, v in acc.items()})
+
+
 def package_model(final_dir: str | Path, dest: str | Path, vae_from: str | Path | None = None,
-                  files: tuple = (), half: bool = True, sampling: dict | None = None) -> Path:
+                  files: tuple = (), half: bool = True, sampling: dict | None = None,
+                  average: tuple = ()) -> Path:
     """Copy a trained model into a small committable directory.
 
     Args:
@@ -47,9 +91,13 @@ def package_model(final_dir: str | Path, dest: str | Path, vae_from: str | Path 
         half: store transformer, branch and text encoder in float16 (loaded back as float32).
         sampling: the manifest's ``sampling`` (``{"steps": N}``: the model's default sampler
             steps, ``ContactFlowWorldModel.default_steps``); None keeps the trained model's.
+        average: checkpoints of the same lineage whose networks are averaged with ``final_dir``'s
+            (:func:`average_weights`); the manifest records them.
     """
 
     model = ContactFlowWorldModel.from_pretrained(final_dir)
+    if average:
+        average_weights(model, final_dir, tuple(average))
     if vae_from is not None:
         vae = ContactFlowWorldModel.from_pretrained(vae_from).vae
         enc_a, enc_b = model.vae.encoder.state_dict(), vae.encoder.state_dict()
@@ -67,6 +115,9 @@ def package_model(final_dir: str | Path, dest: str | Path, vae_from: str | Path 
     extra = {k: v for k, v in meta.items() if k not in ("format_version", "preset", "components", "sampling")}
     extra["packaged"] = {"from": str(final_dir), "vae_from": None if vae_from is None else str(vae_from),
                          "stored_dtype": "float16" if half else "float32"}
+    if average:
+        # the folders' last two components (e.g. cf6/final): no machine paths in a committed manifest
+        extra["packaged"]["averaged_with"] = ["/".join(Path(a).resolve().parts[-2:]) for a in average]
     if sampling is not None:
         model.sampling = dict(sampling)
     model.save_pretrained(dest, extra=extra)
