@@ -116,3 +116,16 @@ for r in cf:demo_contactflow nocf:demo_no_control sil:demo_silhouette; do
       --average $W/runs/${r%%:*}5/final --dest $W/averaged/${r##*:} --steps 1
 done
 ROWS=(); rows ", averaged" $W/averaged; rows " v7" $M; lever_measure averaged $W/averaged
+# second samples for the committed v7 models (session 10): 30 fresh held-out clips per embodiment for the carry table
+# (docs/results/model_carry/results_v7_fresh.*) and 30 fresh verify scenes (--seed 30: scenes 30-59;
+# docs/results/verify/v7_fresh_scenes.json, which also had the v9 and averaged contact-flow folders as --model rows)
+for e in panda kuka_wsg50; do
+  contactflow demo-model data --framing close --out $W/fresh_close_$e --episodes 40 --first-seed 1040 --embodiment $e
+done
+contactflow demo-model evaluate-carry --model "contact flow=$M/demo_contactflow" --model "robot silhouette=$M/demo_silhouette" \
+    --model "first frame only=$M/demo_no_control" --heldout panda=$W/fresh_close_panda \
+    --heldout kuka_wsg50=$W/fresh_close_kuka_wsg50 --out $W/carry_fresh --clips 30
+for e in panda kuka_wsg50; do
+  contactflow verify --model "contact flow v7=demo_contactflow" --seed 30 --scenes 30 --embodiment $e --policy-eval \
+      --out $W/verify_fresh_$e.json
+done
