@@ -10,6 +10,7 @@ from pathlib import Path
 import torch
 
 from contactflow.core.errors import FileFormatError, ValidationError
+from contactflow.model.dataset import vae_fingerprint
 from contactflow.model.world_model import MANIFEST, ContactFlowWorldModel
 
 
@@ -49,11 +50,10 @@ def average_weights(model: ContactFlowWorldModel, path: str | Path, others: tupl
         ValidationError: another checkpoint has another preset, control, codec (VAE weights) or
             network layout (parameter names or shapes).
     """
-    from contactflow.model.dataset import vae_fingerprint
-
     control, codec = checkpoint_control_source(Path(path)), vae_fingerprint(model.vae)
     sums = {name: {k: v.detach().float().clone() for k, v in getattr(model, name).state_dict().items()}
-            for name in AVERAGED_NETWORKS if getattr(model, name, None) is not None}
+            for name in AVERAGED_NETWORKS if getattr(model, name) is not None}
+    layouts = {name: {k: tuple(v.shape) for k, v in acc.items()} for name, acc in sums.items()}
     for other_path in others:
         other = ContactFlowWorldModel.from_pretrained(other_path)
         checks = [("preset", model.preset.name, other.preset.name),
@@ -64,17 +64,14 @@ def average_weights(model: ContactFlowWorldModel, path: str | Path, others: tupl
                 raise ValidationError(f"average {other_path}", f"the {what} of {path}: {mine}", theirs)
         for name, acc in sums.items():
             state = getattr(other, name).state_dict()
-            layout = {k: tuple(v.shape) for k, v in state.items()}
-            if layout != {k: tuple(v.shape) for k, v in acc.items()}:
+            if {k: tuple(v.shape) for k, v in state.items()} != layouts[name]:
                 raise ValidationError(f"average {other_path}", f"the {name} layout of {path}",
                                       "other parameter names or shapes")
             for k, v in state.items():
                 acc[k] += v.float()
     n = 1 + len(others)
-    for name, acc in sums.items():
-        net = getattr(model, name)
-        dtypes = {k: v.dtype for k, v in net.state_dict().items()}
-        net.load_state_dict({k: (v / n).to(dtypes[k]) for k, v in acc.items()})
+    for name, acc in sums.items():  # load_state_dict copies into the networks' own dtypes
+        getattr(model, name).load_state_dict({k: v / n for k, v in acc.items()})
 
 
 def package_model(final_dir: str | Path, dest: str | Path, vae_from: str | Path | None = None,
@@ -97,7 +94,7 @@ def package_model(final_dir: str | Path, dest: str | Path, vae_from: str | Path 
 
     model = ContactFlowWorldModel.from_pretrained(final_dir)
     if average:
-        average_weights(model, final_dir, tuple(average))
+        average_weights(model, final_dir, average)
     if vae_from is not None:
         vae = ContactFlowWorldModel.from_pretrained(vae_from).vae
         enc_a, enc_b = model.vae.encoder.state_dict(), vae.encoder.state_dict()
