@@ -62,5 +62,35 @@ def test_variation_is_validated():
         SimConfig(variation=TaskVariation(tasks=("fly",)))
     with pytest.raises(ValidationError, match="phase_jitter"):
         SimConfig(variation=TaskVariation(phase_jitter=1.5))
+    with pytest.raises(ValidationError, match="grasp_height"):
+        SimConfig(variation=TaskVariation(grasp_height=(0.01, -0.01)))
+    with pytest.raises(ValidationError, match="grasp_height"):
+        SimConfig(variation=TaskVariation(grasp_height=(-0.1, 0.0)))
     cfg = SimConfig(variation=VARIED_TASKS)
     assert SimConfig.from_dict(cfg.to_dict()) == cfg
+
+
+def _contact_above_centre(ep) -> float:
+    """Mean height (m) of the contact patch above the object's centre over the frames it is touched."""
+    gt, poses = ep.ground_truth["contact_patch"], ep.objects["cube_small"].poses
+    rel = [gt.points[gt.offsets[t]:gt.offsets[t + 1], 2].mean() - poses[t][2, 3]
+           for t in range(len(poses)) if gt.offsets[t + 1] > gt.offsets[t]]
+    return float(np.mean(rel))
+
+
+def test_grasp_height_moves_where_the_fingers_touch_and_nothing_else():
+    base = SimConfig(embodiment="panda", width=32, height=24, failure_rate=0.0, distractors=(0, 0),
+                     objects=("cube_small",))
+    neutral = simulate_episode(replace(base, variation=TaskVariation(grasp_height=(0.0, 0.0))), seed=4)
+    ref = simulate_episode(base, seed=4)
+    np.testing.assert_array_equal(np.asarray(neutral.cameras["exterior"].rgb[:]),
+                                  np.asarray(ref.cameras["exterior"].rgb[:]))  # a neutral range draws nothing new
+    low = simulate_episode(replace(base, variation=TaskVariation(grasp_height=(-0.01, -0.01))), seed=4)
+    high = simulate_episode(replace(base, variation=TaskVariation(grasp_height=(0.005, 0.005))), seed=4)
+    assert low.success and high.success
+    assert low.metadata["plan"]["variation"]["grasp_height"] == pytest.approx(-0.01)
+    h_low, h_ref, h_high = (_contact_above_centre(e) for e in (low, ref, high))
+    # the patch (the cube's surface within 5 mm of a pad) moves by about half the offset: only its
+    # edge on the pads' side moves, the other is the cube's own edge
+    assert h_ref - h_low == pytest.approx(0.005, abs=0.002)
+    assert h_high - h_ref == pytest.approx(0.0025, abs=0.0015)

@@ -44,6 +44,9 @@ def register(subparsers) -> None:
     g.add_argument("--framing", default=DEMO_FRAMING, choices=sorted(FRAMINGS),
                    help=f"camera and placement of the scenes (default {DEMO_FRAMING}, the committed models'; see "
                         "contactflow.demo.scenes.FRAMINGS)")
+    g.add_argument("--grasp-height", type=float, nargs=2, metavar=("LOW", "HIGH"), default=None,
+                   help="move each episode's grasp point up by U(LOW, HIGH) m (negative: lower on the object; "
+                        "default: the scripted grasp, as the committed models' data)")
     g.add_argument("--no-progress", action="store_true")
     g.set_defaults(func=run_data)
 
@@ -118,7 +121,8 @@ def run_data(args) -> int:
     C.seed("--first-seed", args.first_seed)
     C.int_in("--size", args.size, 16, 1024)
     print(generate_demo_data(args.out, args.episodes, args.first_seed, progress=not args.no_progress,
-                             size=args.size, embodiment=args.embodiment, framing=args.framing))
+                             size=args.size, embodiment=args.embodiment, framing=args.framing,
+                             grasp_height=args.grasp_height))
     return 0
 
 

@@ -16,7 +16,7 @@ from tqdm import tqdm
 
 from contactflow.core.errors import ValidationError
 from contactflow.data.lerobot import LeRobotWriter
-from contactflow.sim.config import AppearanceRanges, CameraRanges, SimConfig, WorkspaceRanges
+from contactflow.sim.config import AppearanceRanges, CameraRanges, SimConfig, TaskVariation, WorkspaceRanges
 from contactflow.sim.runner import simulate_episode
 
 FRAMINGS = {
@@ -49,16 +49,20 @@ def demo_sim_config(width: int = 64, height: int = 64, num_frames: int = 33, fra
 
 
 def generate_demo_data(out: str | Path, episodes: int, first_seed: int = 0, progress: bool = True,
-                       size: int = 64, embodiment: str | None = None, framing: str = DEMO_FRAMING) -> Path:
+                       size: int = 64, embodiment: str | None = None, framing: str = DEMO_FRAMING,
+                       grasp_height: tuple[float, float] | None = None) -> Path:
     """Simulate ``episodes`` demo episodes (seeds ``first_seed ..``) into a LeRobot dataset at ``out``.
 
     ``size``: rendered width = height (clips are resized to the model's size when read);
     ``embodiment``: the robot (None: the SimConfig default, Panda); ``framing``: camera and placement
-    (:data:`FRAMINGS`).
+    (:data:`FRAMINGS`); ``grasp_height``: (low, high) m, the grasp point moves up by U(low, high)
+    per episode (``TaskVariation.grasp_height``; None: the scripted grasp).
     """
     config = demo_sim_config(width=size, height=size, framing=framing)
     if embodiment is not None:
         config = replace(config, embodiment=embodiment)
+    if grasp_height is not None:
+        config = replace(config, variation=TaskVariation(grasp_height=tuple(float(v) for v in grasp_height)))
     with LeRobotWriter(out, fps=config.fps, robot_type=config.embodiment) as writer:
         for seed in tqdm(range(first_seed, first_seed + episodes), desc="simulate", disable=not progress):
             writer.add_episode(simulate_episode(config, seed))

@@ -172,6 +172,11 @@ class TaskVariation:
         push_height: fingertip height in ``push`` as a fraction of the object's height.
         couple_fingers: couple the two finger joints with a gear constraint (the real Franka hand's
             fingers are coupled; pybullet's Panda fingers otherwise slide independently).
+        grasp_height: the planned grasp point moves up by U(range) m (negative: lower on the object;
+            the fingers stop on the table below about -0.015 m for the demo cube). The contact patch
+            moves by about half the offset. One gripper at one grasp height always touches the
+            object the same distance above its centre (demo cube: Panda 9 mm, Kuka-WSG50 0.5 mm);
+            varying it keeps a world model from learning that distance as a constant.
     """
 
     tasks: tuple[str, ...] = ("pick",)
@@ -183,6 +188,7 @@ class TaskVariation:
     push_distance: tuple[float, float] = (0.05, 0.09)
     push_height: float = 0.35
     couple_fingers: bool = False
+    grasp_height: tuple[float, float] = (0.0, 0.0)
 
     @property
     def is_default(self) -> bool:
@@ -340,6 +346,7 @@ class SimConfig:
         _check_range("variation.release_height", v.release_height, 0.0, 0.2)
         _check_range("variation.near_miss_gap", v.near_miss_gap, 0.0, 0.1)
         _check_range("variation.push_distance", v.push_distance, 0.0, 0.3)
+        _check_range("variation.grasp_height", v.grasp_height, -0.05, 0.05)
         a = self.appearance
         for name in ("object_saturation", "object_value", "table_gray", "ambient", "diffuse", "specular"):
             _check_range(f"appearance.{name}", getattr(a, name), 0.0, 1.0)

@@ -208,6 +208,7 @@ class TaskDraw:
         near_miss_gap: object-to-finger-edge gap of a near miss, m.
         push_distance: push travel after first touch, m.
         side_sign: which side a near miss / push comes from (+1 / -1).
+        grasp_height: the grasp point's upward offset, m.
     """
 
     task: str = "pick"
@@ -217,11 +218,12 @@ class TaskDraw:
     near_miss_gap: float = 0.015
     push_distance: float = 0.07
     side_sign: float = 1.0
+    grasp_height: float = 0.0
 
     def to_dict(self) -> dict:
         return {"task": self.task, "phase_scale": list(self.phase_scale), "tilt_deg": float(np.degrees(self.tilt)),
                 "release_height": self.release_height, "near_miss_gap": self.near_miss_gap,
-                "push_distance": self.push_distance, "side_sign": self.side_sign}
+                "push_distance": self.push_distance, "side_sign": self.side_sign, "grasp_height": self.grasp_height}
 
 
 def draw_task(config: SimConfig, rng: np.random.Generator) -> TaskDraw:
@@ -237,7 +239,8 @@ def draw_task(config: SimConfig, rng: np.random.Generator) -> TaskDraw:
 
     return TaskDraw(v.force_task or v.tasks[pick], tuple(float(x) for x in scale),
                     float(np.radians(lerp(v.tilt_deg, u[0]))), lerp(v.release_height, u[1]),
-                    lerp(v.near_miss_gap, u[2]), lerp(v.push_distance, u[3]), 1.0 if u[4] < 0.5 else -1.0)
+                    lerp(v.near_miss_gap, u[2]), lerp(v.push_distance, u[3]), 1.0 if u[4] < 0.5 else -1.0,
+                    lerp(v.grasp_height, u[5]))
 
 
 def jittered_phases(phases: PhaseDurations, draw: TaskDraw) -> PhaseDurations:
@@ -279,7 +282,7 @@ def plan_pick_and_place(scene: Scene, config: SimConfig, phases: PhaseDurations,
     lift_for_tilt = 0.012 * abs(np.sin(tilt))
     place = place + [0, 0, draw.release_height - 0.015 + lift_for_tilt]
 
-    target = grasp.center.copy() + [0, 0, lift_for_tilt]
+    target = grasp.center.copy() + [0, 0, lift_for_tilt + draw.grasp_height]
     if any(config.grasp_offset):  # a perturbed plan (contactflow.verify proposes these)
         o = config.grasp_offset
         target = target + o[0] * grasp.side_dir + o[1] * grasp.closing_dir + np.array([0.0, 0.0, o[2]])
