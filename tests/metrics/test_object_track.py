@@ -59,6 +59,20 @@ def test_moved_and_blurred_object_is_found_and_copy_is_wrong():
     assert np.isnan(cscore.detection[0])  # frame 0 not scored
 
 
+def test_signed_offset_separates_a_shift_from_scatter():
+    frames, masks = _scene()
+    app = appearance_from_frame(frames[0], masks[0])
+    shifted = np.roll(frames, 3, axis=1)  # the whole picture 3 px lower
+    score = score_track(track_object(shifted, app), masks)
+    np.testing.assert_allclose(score.centroid_offset_mean_px, [0.0, 3.0], atol=0.3)
+    assert score.centroid_error_mean_px == pytest.approx(3.0, abs=0.3)
+    s = summarize_tracks([score] * 2)
+    assert s["per_clip"]["centroid_offset_y_px"]["value"] == pytest.approx(3.0, abs=0.3)
+    assert abs(s["per_clip"]["centroid_offset_x_px"]["value"]) < 0.3
+    exact = score_track(track_object(frames, app), masks)
+    assert np.abs(exact.centroid_offset_mean_px).max() < 0.5
+
+
 def test_missing_object_is_reported_not_found():
     frames, masks = _scene()
     gone = frames.copy()
@@ -69,6 +83,7 @@ def test_missing_object_is_reported_not_found():
     assert not track.found[3] and np.isnan(track.centroid[3]).all() and not track.mask[3].any()
     score = score_track(track, masks)
     assert score.detection[3] == 0.0 and np.isnan(score.centroid_error_px[3]) and score.iou[3] == 0.0
+    assert np.isnan(score.centroid_offset_px[3]).all()
     assert score.n_found == len(frames) - 1
 
 

@@ -106,6 +106,8 @@ def score_clip(pred: np.ndarray, clip: dict) -> tuple[dict, object]:
     ts = score_track(track, clip["object_masks"], frames=slice(1, None))
     valid = ~clip["agent_mask"][1:]
     row = {"detection_rate": ts.detection_rate, "centroid_error_px": ts.centroid_error_mean_px, "iou": ts.iou_mean,
+           "centroid_offset_x_px": float(ts.centroid_offset_mean_px[0]),
+           "centroid_offset_y_px": float(ts.centroid_offset_mean_px[1]),
            "n_visible": ts.n_visible, "n_found": ts.n_found,
            "psnr_masked": float(np.mean(psnr_frames(pred[1:], gt[1:], valid))),
            "ssim_masked": float(np.mean(ssim_frames(pred[1:], gt[1:], valid)))}
@@ -189,15 +191,16 @@ def goals(result: dict, model: str, no_control: str, vae_row: str) -> dict:
 def carry_table(result: dict, rows: list[str] | None = None) -> str:
     """Markdown: one row per model, per-clip means with 95% CIs."""
     s = result["summary"]
-    lines = ["| row | object found (frames) | centroid error (px) | mask IoU | PSNR, agent masked (dB) | "
-             "SSIM, agent masked |", "|---|---|---|---|---|---|"]
+    lines = ["| row | object found (frames) | centroid error (px) | vertical offset (px, + = lower) | mask IoU | "
+             "PSNR, agent masked (dB) | SSIM, agent masked |", "|---|---|---|---|---|---|---|"]
     for name in rows or list(s):
         pc = s[name]["per_clip"]
 
         def f(k, d=2, pc=pc):
             e = pc[k]
             return f"{e['value']:.{d}f} [{e['ci_low']:.{d}f}, {e['ci_high']:.{d}f}]"
-        lines.append(f"| {name} | {f('detection_rate')} | {f('centroid_error_px', 1)} | {f('iou')} | "
+        lines.append(f"| {name} | {f('detection_rate')} | {f('centroid_error_px', 1)} | "
+                     f"{f('centroid_offset_y_px', 1)} | {f('iou')} | "
                      f"{f('psnr_masked')} | {f('ssim_masked', 3)} |")
     return "\n".join(lines)
 

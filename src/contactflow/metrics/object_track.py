@@ -258,9 +258,13 @@ class TrackScore:
         visible: (T,) bool, object visible in the truth.
         detection: (T,) float 1 (found) / 0 (not found) on visible frames.
         centroid_error_px: (T,) float distance of the centroids on visible frames where found.
+        centroid_offset_px: (T, 2) float signed (x, y) offset, prediction minus truth (image axes:
+            +y is down), on visible frames where found: its mean separates a systematic shift
+            from scatter.
         iou: (T,) float mask IoU on visible frames (0 where not found).
         detection_rate: clip mean of ``detection``.
         centroid_error_mean_px: clip mean of ``centroid_error_px`` over found frames (NaN if none).
+        centroid_offset_mean_px: (2,) clip mean of ``centroid_offset_px`` over found frames (NaN if none).
         iou_mean: clip mean of ``iou``.
         n_visible: visible frames.
         n_found: visible frames where the object was found.
@@ -270,9 +274,11 @@ class TrackScore:
     visible: np.ndarray
     detection: np.ndarray
     centroid_error_px: np.ndarray
+    centroid_offset_px: np.ndarray
     iou: np.ndarray
     detection_rate: float
     centroid_error_mean_px: float
+    centroid_offset_mean_px: np.ndarray
     iou_mean: float
     n_visible: int
     n_found: int
@@ -308,12 +314,14 @@ def score_track(pred: ObjectTrack, truth_masks: np.ndarray, visible_fraction: fl
     T = truth.shape[0]
     det = np.full(T, np.nan)
     err = np.full(T, np.nan)
+    offset = np.full((T, 2), np.nan)
     iou = np.full(T, np.nan)
     for t in np.flatnonzero(visible):
         det[t] = float(pred.found[t])
         rows, cols = np.nonzero(truth[t])
         if pred.found[t]:
-            err[t] = float(np.hypot(pred.centroid[t, 0] - cols.mean(), pred.centroid[t, 1] - rows.mean()))
+            offset[t] = pred.centroid[t, 0] - cols.mean(), pred.centroid[t, 1] - rows.mean()
+            err[t] = float(np.hypot(*offset[t]))
         inter = np.logical_and(pred.mask[t], truth[t]).sum()
         union = np.logical_or(pred.mask[t], truth[t]).sum()
         iou[t] = inter / union if union else 0.0
@@ -323,8 +331,10 @@ def score_track(pred: ObjectTrack, truth_masks: np.ndarray, visible_fraction: fl
         x = x[np.isfinite(x)]
         return float(x.mean()) if x.size else float("nan")
 
-    return TrackScore(visible=visible, detection=det, centroid_error_px=err, iou=iou,
-                      detection_rate=_mean(det), centroid_error_mean_px=_mean(err), iou_mean=_mean(iou),
+    return TrackScore(visible=visible, detection=det, centroid_error_px=err, centroid_offset_px=offset, iou=iou,
+                      detection_rate=_mean(det), centroid_error_mean_px=_mean(err),
+                      centroid_offset_mean_px=np.array([_mean(offset[:, 0]), _mean(offset[:, 1])]),
+                      iou_mean=_mean(iou),
                       n_visible=n_vis, n_found=int(np.nansum(det)),
                       n_found_not_visible=int((pred.found & ~visible & keep).sum()))
 
@@ -334,16 +344,19 @@ def summarize_tracks(scores: list[TrackScore], resamples: int = 2000, seed: int 
 
     Returns:
         ``{"per_frame": {metric: Estimate.to_dict()}, "per_clip": {...}, "clips": n}`` for the
-        metrics ``detection_rate``, ``centroid_error_px``, ``iou``. Per-frame CIs resample frames
-        (they are correlated within a clip: the per-clip CI is the honest one).
+        metrics ``detection_rate``, ``centroid_error_px``, ``iou`` and the signed
+        ``centroid_offset_x_px`` / ``centroid_offset_y_px``. Per-frame CIs resample frames (they
+        are correlated within a clip: the per-clip CI is the honest one).
     """
     out = {"per_frame": {}, "per_clip": {}, "clips": len(scores)}
-    pairs = (("detection_rate", "detection", "detection_rate"),
-             ("centroid_error_px", "centroid_error_px", "centroid_error_mean_px"),
-             ("iou", "iou", "iou_mean"))
-    for key, frame_attr, clip_attr in pairs:
-        frame_vals = np.concatenate([getattr(s, frame_attr) for s in scores]) if scores else np.zeros(0)
-        clip_vals = np.array([getattr(s, clip_attr) for s in scores], dtype=np.float64)
+    pairs = (("detection_rate", lambda s: s.detection, lambda s: s.detection_rate),
+             ("centroid_error_px", lambda s: s.centroid_error_px, lambda s: s.centroid_error_mean_px),
+             ("iou", lambda s: s.iou, lambda s: s.iou_mean),
+             ("centroid_offset_x_px", lambda s: s.centroid_offset_px[:, 0], lambda s: s.centroid_offset_mean_px[0]),
+             ("centroid_offset_y_px", lambda s: s.centroid_offset_px[:, 1], lambda s: s.centroid_offset_mean_px[1]))
+    for key, frame_of, clip_of in pairs:
+        frame_vals = np.concatenate([frame_of(s) for s in scores]) if scores else np.zeros(0)
+        clip_vals = np.array([clip_of(s) for s in scores], dtype=np.float64)
         out["per_frame"][key] = bootstrap_ci(frame_vals, resamples=resamples, seed=seed).to_dict()
         out["per_clip"][key] = bootstrap_ci(clip_vals, resamples=resamples, seed=seed).to_dict()
     return out
