@@ -47,6 +47,8 @@ class TrainConfig:
         lora_rank: LoRA rank on the backbone's attention (0 = no LoRA); LoRA params are trained.
         lora_alpha: LoRA alpha (default = rank).
         control_dropout: probability of zeroing a clip's control (classifier-free guidance).
+        control_augment: probability of cutting or growing a clip's contact footprint
+            (:func:`contactflow.model.augment.jitter_footprint`; 0 = off, the committed models').
         use_control: False trains the same architecture with the control always zeroed (the
             "no contact flow" ablation).
         sigma_shift: timestep shift of the training noise levels.
@@ -100,6 +102,7 @@ class TrainConfig:
     lora_rank: int = 0
     lora_alpha: float | None = None
     control_dropout: float = 0.1
+    control_augment: float = 0.0
     use_control: bool = True
     sigma_shift: float = 1.0
     sigma_distribution: str = "uniform"
@@ -136,6 +139,8 @@ class TrainConfig:
             raise ValidationError("object_weight", "a positive finite loss weight", repr(self.object_weight))
         if not 0.0 <= self.control_dropout < 1.0:
             raise ValidationError("control_dropout", "a probability in [0, 1)", repr(self.control_dropout))
+        if not 0.0 <= self.control_augment <= 1.0:
+            raise ValidationError("control_augment", "a probability in [0, 1]", repr(self.control_augment))
         if self.log_with not in TRACKERS:
             raise ValidationError("log_with", f"one of {TRACKERS}", repr(self.log_with))
         if self.validate_every and not self.validation_episodes:

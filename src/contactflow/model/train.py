@@ -28,6 +28,7 @@ from contactflow.core.errors import FileFormatError, MissingWeightsError, Valida
 from contactflow.core.video import write_video
 from contactflow.core.viz import side_by_side
 from contactflow.model import train_state as ckpt
+from contactflow.model.augment import jitter_footprint
 from contactflow.model.checkpoint import strip_machine_paths, write_diffusers_index, write_model_card
 from contactflow.model.configuration_contactflow import check_clip_size, get_preset
 from contactflow.model.configuration_train import TrainConfig
@@ -124,6 +125,8 @@ class TrainingModule(torch.nn.Module):
         if "z0" not in cond:
             cond["z0"] = (cond["cond"] if "cond" in cond else latents)[:, :, :1]
         control = batch["control"] if c.use_control else torch.zeros_like(batch["control"])
+        if c.use_control and c.control_augment > 0:
+            control = jitter_footprint(control, c.control_augment)
         return model.training_loss(latents, cond, control, batch["agent_mask"], self.text(batch["prompt"]),
                                    control_dropout=c.control_dropout if c.use_control else 0.0,
                                    sigma_shift=c.sigma_shift, sigma_distribution=c.sigma_distribution,

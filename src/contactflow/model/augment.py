@@ -1,0 +1,78 @@
+"""Training-time augmentation of the rasterized control: the contact footprint's extent.
+
+One gripper at one grasp height leaves a footprint of one shape: a model trained on it can read
+the footprint's extent as where the object is (measured on the demo models: the Kuka-WSG50's
+pads are taller than the Panda's, their contact patch reaches 15 mm further down the cube, and
+the imagined cube sits ~2 px low; cutting the Kuka patch to the Panda's extent halves that).
+:func:`jitter_footprint` cuts each chosen clip's footprint by a random half-plane or grows it by
+a random 1-2 px shift, the same in every frame of the clip, so the footprint's extent stops
+being a constant of the training embodiment. Draws use the global torch RNG (resumable, as the
+rest of the training draws).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from contactflow.core.errors import ValidationError
+
+MIN_KEEP = 0.5
+"""A cut keeps at least this fraction of each frame's footprint (a uniform draw in [MIN_KEEP, 1])."""
+MAX_GROW_PX = 2
+"""A grow shifts a copy of the footprint by 1..MAX_GROW_PX pixels (rounded along a random direction)."""
+
+
+def jitter_footprint(control: torch.Tensor, probability: float) -> torch.Tensor:
+    """Cut or grow the footprint of a (B, 7, T, H, W) control video, per clip with ``probability``.
+
+    A cut draws a direction ``u`` in the image plane and a fraction ``q`` in [MIN_KEEP, 1) and,
+    in every frame, zeroes the footprint pixels beyond the ``q`` quantile of their projection on
+    ``u``. A grow (half of the chosen clips) adds a copy of the footprint shifted by 1-2 px along
+    ``u`` where the pixels are empty (the copied values: the neighbour's point). Frames without
+    contact stay empty. Returns a new tensor; ``control`` is not modified.
+    """
+    if control.ndim != 5 or control.shape[1] != 7:
+        raise ValidationError("control", "(B, 7, T, H, W)", f"{tuple(control.shape)}")
+    if not 0.0 <= probability <= 1.0:
+        raise ValidationError("control_augment", "a probability in [0, 1]", repr(probability))
+    if probability == 0.0:
+        return control
+    B, _, T, H, W = control.shape
+    out = control.clone()
+    chosen = torch.rand(B) < probability
+    grow = torch.rand(B) < 0.5
+    angle = torch.rand(B) * 2 * math.pi
+    keep = MIN_KEEP + (1 - MIN_KEEP) * torch.rand(B)
+    shift = torch.randint(1, MAX_GROW_PX + 1, (B,))
+    ys, xs = torch.meshgrid(torch.arange(H, dtype=torch.float32), torch.arange(W, dtype=torch.float32),
+                            indexing="ij")
+    for b in torch.nonzero(chosen).flatten().tolist():
+        c, s = math.cos(float(angle[b])), math.sin(float(angle[b]))
+        occupied = control[b].ne(0).any(dim=0)  # (T, H, W)
+        if bool(grow[b]):
+            dx, dy = round(float(shift[b]) * c), round(float(shift[b]) * s)
+            if dx == 0 and dy == 0:
+                dx = 1
+            moved = torch.roll(control[b], shifts=(dy, dx), dims=(2, 3))
+            # no wrap-around: the rows / columns rolled in from the other side are empty
+            if dy > 0:
+                moved[:, :, :dy] = 0
+            elif dy < 0:
+                moved[:, :, dy:] = 0
+            if dx > 0:
+                moved[:, :, :, :dx] = 0
+            elif dx < 0:
+                moved[:, :, :, dx:] = 0
+            fill = ~occupied & moved.ne(0).any(dim=0)
+            out[b] = torch.where(fill[None], moved, out[b])
+            continue
+        proj = xs * c + ys * s  # (H, W)
+        for t in range(T):
+            here = occupied[t]
+            if not bool(here.any()):
+                continue
+            limit = torch.quantile(proj[here], float(keep[b]))
+            out[b, :, t] = out[b, :, t] * ~(here & (proj > limit))
+    return out
