@@ -28,9 +28,20 @@ def test_cut_keeps_a_half_plane_and_grow_adds_a_shifted_rim():
         kept = out[b].ne(0)
         assert torch.equal(out[b][kept], c[b][kept])
         assert torch.equal(after[b, 1:4], after[b, 1].expand(3))  # the same cut in every frame
-    for b in torch.nonzero(grown).flatten().tolist():  # a grow keeps the footprint and adds at most a 2 px rim
+    for b in torch.nonzero(grown).flatten().tolist():  # a grow keeps the footprint, adds at most a 4 px smear
         assert torch.equal(out[b][c[b].ne(0)], c[b][c[b].ne(0)])
-        assert after[b, 1] - before[b, 1] <= 2 * (6 + 8) + 4
+        assert after[b, 1] - before[b, 1] <= 4 * (6 + 8) + 16
+        ys, xs = torch.nonzero(out[b, 6, 1]).unbind(1)
+        assert ys.min() >= 5 - 4 and ys.max() <= 10 + 4 and xs.min() >= 4 - 4 and xs.max() <= 11 + 4
+
+
+def test_shift_has_no_wrap_around():
+    from contactflow.model.augment import _shifted
+    x = torch.arange(16.0).reshape(1, 1, 4, 4)
+    assert torch.equal(_shifted(x, 1, 0)[0, 0, 0], torch.zeros(4))
+    assert torch.equal(_shifted(x, 1, 0)[0, 0, 1:], x[0, 0, :3])
+    assert torch.equal(_shifted(x, 0, -2)[0, 0, :, :2], x[0, 0, :, 2:])
+    assert torch.equal(_shifted(x, 0, -2)[0, 0, :, 2:], torch.zeros(4, 2))
 
 
 def test_probability_zero_and_bad_input():

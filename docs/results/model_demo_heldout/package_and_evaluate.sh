@@ -129,3 +129,36 @@ for e in panda kuka_wsg50; do
   contactflow verify --model "contact flow v7=demo_contactflow" --seed 30 --scenes 30 --embodiment $e --policy-eval \
       --out $W/verify_fresh_$e.json
 done
+# the unseen gripper's offset (session 11): levers measured and NOT committed (docs/model.md, "the imagined cube sits
+# low on the unseen gripper"). The probes first (docs/results/model_carry/offset_probes.{py,json,md}; the two Panda sets
+# with the grasp point moved -16 mm / +8 mm), then one contact-flow cycle from v7 (runs/cf5 = the v7 contact-flow run,
+# float32) like cycle 6 (seed 5), on 900 fresh episodes with the grasp height varied (seeds 7000-7899): without and
+# with the footprint jitter (control_augment; the 0.5 run used the 1-2 px grow of commit dfab536, the 0.8 run the
+# 1-4 px smear of the current code); ~11 min each alone on two threads; then the carry table of the four
+# contact-flow rows beside v7 (levers_contact_geometry.{json,md}) and verify of the last (levers_contact_geometry_verify.json)
+for g in -0.016 0.008; do
+  contactflow demo-model data --framing close --out $W/heldout_gh${g}_panda --episodes 40 --first-seed 1000 --grasp-height $g $g
+done
+contactflow demo-model data --framing close --out $W/train_v10gh --episodes 900 --first-seed 7000 --grasp-height -0.016 0.008
+for run in "cf6gh 0" "cf6gha 0.5" "cf6gha2 0.8"; do
+  set -- $run
+  extra="--set data.latents_dir=$W/latents_v10gh"; [ $1 = cf6gh ] && extra="--precompute-latents $W/latents_v10gh"
+  contactflow train $W/runs/cf5/final/train_config.json --set weights=$W/runs/cf5/final --set seed=5 \
+      --set data.source=$W/train_v10gh --set output_dir=$W/runs/$1 --set max_steps=4000 --set control_augment=$2 \
+      $extra --json
+  cat $M/demo_contactflow/train_log.jsonl $W/runs/$1/train_log.jsonl > $W/train_log.jsonl
+  contactflow demo-model package --final $W/runs/$1/final --dest $W/$1/demo_contactflow --steps 1 \
+      --file $W/train_log.jsonl --file $W/runs/$1/final/train_config.json
+done
+contactflow demo-model evaluate-carry --model "contact flow, grasp height varied + footprint smear 4 px=$W/cf6gha2/demo_contactflow" \
+    --model "contact flow, grasp height varied + footprint jitter=$W/cf6gha/demo_contactflow" \
+    --model "contact flow, grasp height varied=$W/cf6gh/demo_contactflow" --model "contact flow v8=$W/v8/demo_contactflow" \
+    --model "contact flow=$M/demo_contactflow" --heldout panda=$W/heldout_close_panda \
+    --heldout kuka_wsg50=$W/heldout_close_kuka_wsg50 --out $W/carry_contact_geometry --clips 30
+for e in panda kuka_wsg50; do
+  contactflow verify --model "contact flow, grasp height varied + footprint smear 4 px=$W/cf6gha2/demo_contactflow" \
+      --scenes 30 --embodiment $e --policy-eval --out $W/verify_contact_geometry_$e.json
+done
+python docs/results/model_carry/offset_probes.py docs/results/model_carry/offset_probes.json $W/heldout_close_panda \
+    $W/heldout_close_kuka_wsg50 $W/heldout_gh-0.016_panda $W/heldout_gh0.008_panda --model "v7=$M/demo_contactflow" \
+    --model "grasp height varied + footprint smear 4 px=$W/cf6gha2/demo_contactflow"

@@ -4,8 +4,8 @@ One gripper at one grasp height leaves a footprint of one shape: a model trained
 the footprint's extent as where the object is (measured on the demo models: the Kuka-WSG50's
 pads are taller than the Panda's, their contact patch reaches 15 mm further down the cube, and
 the imagined cube sits ~2 px low; cutting the Kuka patch to the Panda's extent halves that).
-:func:`jitter_footprint` cuts each chosen clip's footprint by a random half-plane or grows it by
-a random 1-2 px shift, the same in every frame of the clip, so the footprint's extent stops
+:func:`jitter_footprint` cuts each chosen clip's footprint by a random half-plane or smears it by
+1-4 px in a random direction, the same in every frame of the clip, so the footprint's extent stops
 being a constant of the training embodiment. Draws use the global torch RNG (resumable, as the
 rest of the training draws).
 """
@@ -20,8 +20,19 @@ from contactflow.core.errors import ValidationError
 
 MIN_KEEP = 0.5
 """A cut keeps at least this fraction of each frame's footprint (a uniform draw in [MIN_KEEP, 1])."""
-MAX_GROW_PX = 2
-"""A grow shifts a copy of the footprint by 1..MAX_GROW_PX pixels (rounded along a random direction)."""
+MAX_GROW_PX = 4
+"""A grow smears the footprint by k = 1..MAX_GROW_PX pixels along a random direction (copies shifted
+by 1..k px, rounded to the pixel grid). Session 11's first measurement used one copy shifted by 1-2
+px (commit dfab536): too little to cover the Kuka-WSG50's patch, which reaches ~3 px further down."""
+
+
+def _shifted(x: torch.Tensor, dy: int, dx: int) -> torch.Tensor:
+    """(C, T, H, W) moved by (dy, dx) pixels, the uncovered rows / columns empty (no wrap-around)."""
+    out = torch.zeros_like(x)
+    H, W = x.shape[-2:]
+    out[..., max(dy, 0):H + min(dy, 0), max(dx, 0):W + min(dx, 0)] = \
+        x[..., max(-dy, 0):H + min(-dy, 0), max(-dx, 0):W + min(-dx, 0)]
+    return out
 
 
 def jitter_footprint(control: torch.Tensor, probability: float) -> torch.Tensor:
@@ -29,9 +40,10 @@ def jitter_footprint(control: torch.Tensor, probability: float) -> torch.Tensor:
 
     A cut draws a direction ``u`` in the image plane and a fraction ``q`` in [MIN_KEEP, 1) and,
     in every frame, zeroes the footprint pixels beyond the ``q`` quantile of their projection on
-    ``u``. A grow (half of the chosen clips) adds a copy of the footprint shifted by 1-2 px along
-    ``u`` where the pixels are empty (the copied values: the neighbour's point). Frames without
-    contact stay empty. Returns a new tensor; ``control`` is not modified.
+    ``u``. A grow (half of the chosen clips) adds copies of the footprint shifted by 1..k px along
+    ``u`` (k drawn in 1..MAX_GROW_PX) where the pixels are empty (the copied values: the nearest
+    shift's point). Frames without contact stay empty. Returns a new tensor; ``control`` is not
+    modified.
     """
     if control.ndim != 5 or control.shape[1] != 7:
         raise ValidationError("control", "(B, 7, T, H, W)", f"{tuple(control.shape)}")
@@ -52,21 +64,13 @@ def jitter_footprint(control: torch.Tensor, probability: float) -> torch.Tensor:
         c, s = math.cos(float(angle[b])), math.sin(float(angle[b]))
         occupied = control[b].ne(0).any(dim=0)  # (T, H, W)
         if bool(grow[b]):
-            dx, dy = round(float(shift[b]) * c), round(float(shift[b]) * s)
-            if dx == 0 and dy == 0:
-                dx = 1
-            moved = torch.roll(control[b], shifts=(dy, dx), dims=(2, 3))
-            # no wrap-around: the rows / columns rolled in from the other side are empty
-            if dy > 0:
-                moved[:, :, :dy] = 0
-            elif dy < 0:
-                moved[:, :, dy:] = 0
-            if dx > 0:
-                moved[:, :, :, :dx] = 0
-            elif dx < 0:
-                moved[:, :, :, dx:] = 0
-            fill = ~occupied & moved.ne(0).any(dim=0)
-            out[b] = torch.where(fill[None], moved, out[b])
+            for k in range(1, int(shift[b]) + 1):
+                dx, dy = round(k * c), round(k * s)
+                if dx == 0 and dy == 0:
+                    continue
+                moved = _shifted(control[b], dy, dx)
+                fill = ~out[b].ne(0).any(dim=0) & moved.ne(0).any(dim=0)
+                out[b] = torch.where(fill[None], moved, out[b])
             continue
         proj = xs * c + ys * s  # (H, W)
         for t in range(T):
