@@ -64,3 +64,16 @@ def test_guidance_reaches_the_model_and_zero_guidance_is_the_model_without_contr
                  "--heldout", f"panda={held}", "--out", str(out), "--guidance", "2", "--no-progress"]) == 0
     assert json.loads((out / "results.json").read_text())["panda"]["settings"]["guidance"] == 2.0
     assert "guidance 2)" in (out / "results.md").read_text()
+
+
+def test_demo_data_failure_rate_records_scripted_failures(tmp_path, capsys):
+    from contactflow.data.readers.registry import open_dataset
+    from contactflow.demo.scenes import generate_demo_data
+
+    out = generate_demo_data(tmp_path / "fail", episodes=2, first_seed=8000, progress=False, failure_rate=1.0)
+    episodes = list(open_dataset(out))
+    assert len(episodes) == 2
+    assert all(e.metadata["failure_mode"] != "none" and not e.success for e in episodes)
+    assert main(["demo-model", "data", "--out", str(tmp_path / "bad"), "--episodes", "1", "--failure-rate", "1.5",
+                 "--no-progress"]) != 0
+    assert "--failure-rate" in capsys.readouterr().err

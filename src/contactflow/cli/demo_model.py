@@ -47,6 +47,9 @@ def register(subparsers) -> None:
     g.add_argument("--grasp-height", type=float, nargs=2, metavar=("LOW", "HIGH"), default=None,
                    help="move each episode's grasp point up by U(LOW, HIGH) m (negative: lower on the object; "
                         "default: the scripted grasp, as the committed models' data)")
+    g.add_argument("--failure-rate", type=float, default=0.0,
+                   help="fraction of episodes that run a scripted failure (missed grasp, dropped, knocked over; "
+                        "default 0: clean picks, as the committed models' data)")
     g.add_argument("--no-progress", action="store_true")
     g.set_defaults(func=run_data)
 
@@ -120,9 +123,10 @@ def run_data(args) -> int:
     C.int_in("--episodes", args.episodes, 1, 1_000_000)
     C.seed("--first-seed", args.first_seed)
     C.int_in("--size", args.size, 16, 1024)
+    C.finite("--failure-rate", args.failure_rate, 0.0, 1.0)
     print(generate_demo_data(args.out, args.episodes, args.first_seed, progress=not args.no_progress,
                              size=args.size, embodiment=args.embodiment, framing=args.framing,
-                             grasp_height=args.grasp_height))
+                             grasp_height=args.grasp_height, failure_rate=args.failure_rate))
     return 0
 
 

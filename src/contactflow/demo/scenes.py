@@ -50,19 +50,23 @@ def demo_sim_config(width: int = 64, height: int = 64, num_frames: int = 33, fra
 
 def generate_demo_data(out: str | Path, episodes: int, first_seed: int = 0, progress: bool = True,
                        size: int = 64, embodiment: str | None = None, framing: str = DEMO_FRAMING,
-                       grasp_height: tuple[float, float] | None = None) -> Path:
+                       grasp_height: tuple[float, float] | None = None, failure_rate: float = 0.0) -> Path:
     """Simulate ``episodes`` demo episodes (seeds ``first_seed ..``) into a LeRobot dataset at ``out``.
 
     ``size``: rendered width = height (clips are resized to the model's size when read);
     ``embodiment``: the robot (None: the SimConfig default, Panda); ``framing``: camera and placement
     (:data:`FRAMINGS`); ``grasp_height``: (low, high) m, the grasp point moves up by U(low, high)
-    per episode (``TaskVariation.grasp_height``; None: the scripted grasp).
+    per episode (``TaskVariation.grasp_height``; None: the scripted grasp); ``failure_rate``: the
+    fraction of episodes that run a scripted failure (missed grasp, dropped, knocked over; 0: the
+    committed models' data, clean picks only).
     """
     config = demo_sim_config(width=size, height=size, framing=framing)
     if embodiment is not None:
         config = replace(config, embodiment=embodiment)
     if grasp_height is not None:
         config = replace(config, variation=TaskVariation(grasp_height=tuple(float(v) for v in grasp_height)))
+    if failure_rate:
+        config = replace(config, failure_rate=float(failure_rate))
     with LeRobotWriter(out, fps=config.fps, robot_type=config.embodiment) as writer:
         for seed in tqdm(range(first_seed, first_seed + episodes), desc="simulate", disable=not progress):
             writer.add_episode(simulate_episode(config, seed))
