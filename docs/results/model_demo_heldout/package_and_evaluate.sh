@@ -162,3 +162,22 @@ done
 python docs/results/model_carry/offset_probes.py docs/results/model_carry/offset_probes.json $W/heldout_close_panda \
     $W/heldout_close_kuka_wsg50 $W/heldout_gh-0.016_panda $W/heldout_gh0.008_panda --model "v7=$M/demo_contactflow" \
     --model "grasp height varied + footprint smear 4 px=$W/cf6gha2/demo_contactflow"
+# a second jittered cycle (seed 6, same episodes) and its measurements (levers_contact_geometry_2cycles.{json,md}, the
+# second model in levers_contact_geometry_verify.json), then the empty-control probe (empty_control_probe.{py,md})
+contactflow train $W/runs/cf6gha2/final/train_config.json --set weights=$W/runs/cf6gha2/final --set seed=6 \
+    --set output_dir=$W/runs/cf7gha2 --set max_steps=4000 --json
+cat $M/demo_contactflow/train_log.jsonl $W/runs/cf6gha2/train_log.jsonl $W/runs/cf7gha2/train_log.jsonl > $W/train_log.jsonl
+contactflow demo-model package --final $W/runs/cf7gha2/final --dest $W/cf7gha2/demo_contactflow --steps 1 \
+    --file $W/train_log.jsonl --file $W/runs/cf7gha2/final/train_config.json
+contactflow demo-model evaluate-carry --model "contact flow, grasp height varied + footprint smear 4 px, 2 cycles=$W/cf7gha2/demo_contactflow" \
+    --model "contact flow, grasp height varied + footprint smear 4 px=$W/cf6gha2/demo_contactflow" \
+    --model "contact flow v9=$W/v9/demo_contactflow" --model "contact flow=$M/demo_contactflow" \
+    --heldout panda=$W/heldout_close_panda --heldout kuka_wsg50=$W/heldout_close_kuka_wsg50 --out $W/carry_2cycles --clips 30
+for e in panda kuka_wsg50; do
+  contactflow verify --model "contact flow, grasp height varied + footprint smear 4 px, 2 cycles=$W/cf7gha2/demo_contactflow" \
+      --scenes 30 --embodiment $e --policy-eval --out $W/verify_2cycles_$e.json
+done
+python docs/results/model_carry/empty_control_probe.py $W/heldout_close_panda docs/results/model_carry/empty_control_probe.md \
+    "v7 (committed)=$M/demo_contactflow" "v9 (two scripted cycles)=$W/v9/demo_contactflow" \
+    "grasp height varied + footprint smear, 1 cycle=$W/cf6gha2/demo_contactflow" \
+    "the same, 2 cycles=$W/cf7gha2/demo_contactflow" "first frame only v7=$M/demo_no_control"
