@@ -181,3 +181,23 @@ python docs/results/model_carry/empty_control_probe.py $W/heldout_close_panda do
     "v7 (committed)=$M/demo_contactflow" "v9 (two scripted cycles)=$W/v9/demo_contactflow" \
     "grasp height varied + footprint smear, 1 cycle=$W/cf6gha2/demo_contactflow" \
     "the same, 2 cycles=$W/cf7gha2/demo_contactflow" "first frame only v7=$M/demo_no_control"
+# the cycle on scripted failures (session 11; levers_failures.{json,md}, the third model in
+# levers_contact_geometry_verify.json, the last row of empty_control_probe.md): one dataset with the failures, its
+# latents precomputed, control dropout 0, from the two-cycle jittered model
+contactflow demo-model data --framing close --out $W/train_v11fail --episodes 600 --first-seed 9000 \
+    --grasp-height -0.016 0.008 --failure-rate 0.35
+contactflow train $W/runs/cf7gha2/final/train_config.json --set weights=$W/runs/cf7gha2/final --set seed=8 \
+    --set data.source=$W/train_v11fail --set output_dir=$W/runs/cf8fail --set max_steps=4000 \
+    --set control_dropout=0.0 --precompute-latents $W/latents_v11fail --json
+cat $W/train_log.jsonl $W/runs/cf8fail/train_log.jsonl > $W/train_log_fail.jsonl
+contactflow demo-model package --final $W/runs/cf8fail/final --dest $W/cf8fail/demo_contactflow --steps 1 \
+    --file $W/train_log_fail.jsonl --file $W/runs/cf8fail/final/train_config.json
+N="contact flow, 2 jittered cycles + a cycle with scripted failures"
+for e in panda kuka_wsg50; do
+  contactflow verify --model "$N=$W/cf8fail/demo_contactflow" --scenes 30 --embodiment $e --policy-eval --out $W/verify_fail_$e.json
+done
+python docs/results/model_carry/empty_control_probe.py $W/heldout_close_panda $W/empty_fail.md "$N=$W/cf8fail/demo_contactflow"
+contactflow demo-model evaluate-carry --model "$N=$W/cf8fail/demo_contactflow" \
+    --model "contact flow, grasp height varied + footprint smear 4 px, 2 cycles=$W/cf7gha2/demo_contactflow" \
+    --model "contact flow=$M/demo_contactflow" --heldout panda=$W/heldout_close_panda \
+    --heldout kuka_wsg50=$W/heldout_close_kuka_wsg50 --out $W/carry_fail --clips 30
