@@ -22,8 +22,7 @@ MIN_KEEP = 0.5
 """A cut keeps at least this fraction of each frame's footprint (a uniform draw in [MIN_KEEP, 1])."""
 MAX_GROW_PX = 4
 """A grow smears the footprint by k = 1..MAX_GROW_PX pixels along a random direction (copies shifted
-by 1..k px, rounded to the pixel grid). Session 11's first measurement used one copy shifted by 1-2
-px (commit dfab536): too little to cover the Kuka-WSG50's patch, which reaches ~3 px further down."""
+by 1..k px, rounded to the pixel grid); enough to cover the Kuka-WSG50's patch, ~3 px longer."""
 
 
 def _shifted(x: torch.Tensor, dy: int, dx: int) -> torch.Tensor:
@@ -62,7 +61,6 @@ def jitter_footprint(control: torch.Tensor, probability: float) -> torch.Tensor:
                             indexing="ij")
     for b in torch.nonzero(chosen).flatten().tolist():
         c, s = math.cos(float(angle[b])), math.sin(float(angle[b]))
-        occupied = control[b].ne(0).any(dim=0)  # (T, H, W)
         if bool(grow[b]):
             for k in range(1, int(shift[b]) + 1):
                 dx, dy = round(k * c), round(k * s)
@@ -73,6 +71,7 @@ def jitter_footprint(control: torch.Tensor, probability: float) -> torch.Tensor:
                 out[b] = torch.where(fill[None], moved, out[b])
             continue
         proj = xs * c + ys * s  # (H, W)
+        occupied = control[b].ne(0).any(dim=0)  # (T, H, W)
         for t in range(T):
             here = occupied[t]
             if not bool(here.any()):
