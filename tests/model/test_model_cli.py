@@ -2,7 +2,10 @@
 
 import json
 
+import pytest
+
 from contactflow.cli.main import main
+from contactflow.core.errors import ValidationError
 
 
 def test_train_then_imagine_from_an_episode_writes_videos(synthetic_dataset, tmp_path, capsys):
@@ -39,6 +42,32 @@ def test_precomputed_latents_are_written_once_and_used_for_training(synthetic_da
                "--set", f"data.latents_dir={latents}"])
     assert rc == 2 and "other data settings" in capsys.readouterr().err
 
+
+
+def test_mixed_sources_train_on_one_latents_folder_each(synthetic_dataset, tmp_path, capsys):
+    from contactflow.model.configuration_train import TrainConfig
+    from contactflow.model.train import check_mixed_latents
+
+    latents, run = tmp_path / "latents", tmp_path / "run"
+    small = ["--set", "data.num_frames=9", "--set", "data.height=32", "--set", "data.width=32"]
+    rc = main(["train", "tiny", "--data", str(synthetic_dataset), "--data", str(synthetic_dataset), "--mix", "0.5,0.5",
+               "--output", str(run), "--max-steps", "1", "--batch-size", "2", *small, "--set", "checkpoint_every=0",
+               "--set", "log_with=none", "--precompute-latents", str(latents), "--json"])
+    assert rc == 0
+    for k in (1, 2):
+        folder = latents / f"source-{k}"
+        assert (folder / "manifest.json").is_file() and len(list(folder.glob("*.safetensors"))) == 2
+    saved = TrainConfig.load(str(run / "train_config.json"))
+    assert [s.latents_dir for s in saved.source_configs()] == [str(latents / "source-1"), str(latents / "source-2")]
+    # half the sources on latents and half on video cannot share a batch: refused, naming the source
+    half = TrainConfig.from_dict({"preset": "tiny", "data": {"source": "a", "latents_dir": str(latents / "source-1")},
+                                  "extra_sources": [{"source": "b"}]})
+    with pytest.raises(ValidationError, match=r"none for extra_sources\[0\] \(b\)"):
+        check_mixed_latents(half)
+    shared = TrainConfig.from_dict({"preset": "tiny", "data": {"source": "a", "latents_dir": str(latents)},
+                                    "extra_sources": [{"source": "b", "latents_dir": str(latents)}]})
+    with pytest.raises(ValidationError, match="one folder per mixed source"):
+        check_mixed_latents(shared)
 
 def test_imagine_from_an_episode_by_demo_name_then_evaluate_with_one_more_command(synthetic_dataset, tmp_path,
                                                                                   capsys):

@@ -54,7 +54,8 @@ def register(subparsers) -> None:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override any field, dotted for data (e.g. data.height=96); VALUE is JSON or a string")
     p.add_argument("--precompute-latents", metavar="DIR",
-                   help="encode all windows with the VAE into DIR, then train with data.latents_dir=DIR")
+                   help="encode all windows with the VAE into DIR (mixed --data sources: DIR/source-1, "
+                        "DIR/source-2, ...), then train on those latents (data.latents_dir, each extra source's)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     add_dataset_arguments(p)
     p.set_defaults(func=run)
@@ -158,15 +159,33 @@ def _source_episodes(data, allow_skips: bool, field: str) -> list[str] | None:
     return kept if missing else None
 
 
+def latents_folders(root: str, sources: int) -> list[str]:
+    """Where ``--precompute-latents ROOT`` writes: ROOT for one source, ROOT/source-1, ROOT/source-2,
+    ... (``data`` first, then each of ``extra_sources``) when sources are mixed."""
+    if sources == 1:
+        return [root]
+    return [str(Path(root) / f"source-{i + 1}") for i in range(sources)]
+
+
+def _precompute(config, root: str):
+    """Encode every source's windows with the model's VAE (reusing folders already complete) and
+    return the config that trains on them."""
+    torch.set_num_threads(max(1, config.num_threads))
+    model = load_model(config)
+    sources = config.source_configs()
+    folders = latents_folders(root, len(sources))
+    for data, folder in zip(sources, folders):
+        print(f"train: latents of {data.source} -> {folder}", flush=True)
+        precompute_latents(model, ContactFlowClipDataset(dataclasses.replace(data, latents_dir=None)), folder)
+    extra = [dict(src, latents_dir=folder) for src, folder in zip(config.extra_sources, folders[1:])]
+    return dataclasses.replace(config, data=dataclasses.replace(config.data, latents_dir=folders[0]),
+                               extra_sources=extra)
+
+
 def run(args) -> int:
     config = build_config(args)
     if args.precompute_latents:
-        torch.set_num_threads(max(1, config.num_threads))
-        model = load_model(config)
-        data = dataclasses.replace(config.data, latents_dir=None)
-        precompute_latents(model, ContactFlowClipDataset(data), args.precompute_latents)
-        config = dataclasses.replace(config, data=dataclasses.replace(config.data,
-                                                                       latents_dir=args.precompute_latents))
+        config = _precompute(config, args.precompute_latents)
     # one writer per output folder (the main process of an `accelerate launch` holds the lock)
     lock = OutputLock(config.output_dir, "--output") if int(os.environ.get("RANK", "0")) == 0 else None
     if lock is not None:

@@ -306,6 +306,22 @@ def mask_summary(dataset) -> list[str]:
     return lines
 
 
+def check_mixed_latents(config: TrainConfig) -> None:
+    """Mixed sources train either all on precomputed latents (each source its own ``latents_dir``:
+    one batch draws from several sources) or all on video; raise naming the sources that differ."""
+    sources = config.source_configs()
+    with_latents = [s.latents_dir is not None for s in sources]
+    if any(with_latents) and not all(with_latents):
+        names = ["data" if i == 0 else f"extra_sources[{i - 1}]" for i in range(len(sources))]
+        missing = [f"{n} ({s.source})" for n, s, has in zip(names, sources, with_latents) if not has]
+        raise ValidationError("latents_dir", "precomputed latents for every mixed source or for none "
+                                             "(--precompute-latents DIR writes one folder per source)",
+                              f"none for {', '.join(missing)}")
+    dirs = [str(Path(s.latents_dir).resolve()) for s in sources if s.latents_dir is not None]
+    if len(set(dirs)) != len(dirs):
+        raise ValidationError("latents_dir", "one folder per mixed source", f"a folder shared by two sources: {dirs}")
+
+
 def train(config: TrainConfig, progress: bool = True, on_start=None) -> dict:
     """Run training; returns a summary (steps, final loss, seconds, output paths).
 
@@ -334,15 +350,15 @@ def train(config: TrainConfig, progress: bool = True, on_start=None) -> dict:
             raise ValidationError("validation_episodes", "episodes not trained on (set data.episodes to the training "
                                                          "episodes)", f"{overlap} are in the training data")
     if config.extra_sources:
-        if d.latents_dir is not None:
-            raise ValidationError("data.latents_dir", "none when mixing data sources", repr(d.latents_dir))
+        check_mixed_latents(config)
         extra = [ContactFlowClipDataset(c) for c in config.source_configs()[1:]]
         dataset = MixedClipDataset([dataset, *extra], config.mix_weights())
     for source in getattr(dataset, "sources", [dataset]):
         source.window(0)  # a source without flows or agent masks fails here, before the model loads
     model = load_model(config)
-    if d.latents_dir is not None:
-        check_latents_vae(d.latents_dir, model.vae)
+    for source in config.source_configs():
+        if source.latents_dir is not None:
+            check_latents_vae(source.latents_dir, model.vae)
     if config.lora_rank > 0:
         model.add_lora(config.lora_rank, config.lora_alpha)
     model.to(accelerator.device)
