@@ -39,3 +39,19 @@ def test_finger_presses_into_the_box_not_along_it():
     assert not finger_presses(box, pad, pad - [0, 0, 0.01], 0.007)  # descending beside it (a pick's approach)
     assert not finger_presses(box, pad, pad + [0.004, 0, 0], 0.007)  # moving away
     assert not finger_presses(box, pad + [0.02, 0, 0], pad, 0.007)  # nowhere near the box this frame
+
+
+@pytest.mark.slow  # ~6 s: two simulated episodes at 96x96 and their extractions
+def test_a_closed_hand_swept_into_the_object_pushes_it_and_never_carries_it():
+    from contactflow.sim import SimConfig, simulate_episode
+
+    base = SimConfig(embodiment="panda", width=96, height=96, distractors=(0, 0), objects=("cube_small",))
+    knock = simulate_episode(replace(base, force_failure_mode="knocked_over"), seed=5)
+    gt = knock.ground_truth["contact_patch"]
+    assert 1 <= (gt.counts > 0).sum() <= 4 and not knock.success  # the sweep touches it briefly and tips it
+    flow = extract_robot_episode(knock, RobotExtractionConfig()).flow
+    contact = int((flow.counts > 0).sum())
+    assert 1 <= contact <= 4, f"{contact} frames of contact (a grasp carried to the tray: ~20)"
+    clean = simulate_episode(replace(base, force_failure_mode="none"), seed=5)
+    carried = extract_robot_episode(clean, RobotExtractionConfig()).flow
+    assert (carried.counts > 0).sum() >= 8  # a hand that closes at the object still takes hold and carries

@@ -6,7 +6,13 @@ import pytest
 
 from contactflow.demo.scenes import demo_sim_config
 from contactflow.sim.runner import planned_trajectory, simulate_episode
-from contactflow.verify.sim import SimPlanPolicy, measure_verifier, sim_anticipator, sim_scene_observation
+from contactflow.verify.sim import (
+    SimExecutor,
+    SimPlanPolicy,
+    measure_verifier,
+    sim_anticipator,
+    sim_scene_observation,
+)
 
 
 @pytest.fixture(scope="module")
@@ -27,11 +33,15 @@ def test_planned_trajectory_is_what_the_simulator_executes(config):
 
 def test_anticipated_flow_of_the_clean_plan_has_contact_while_grasping(config):
     scene = sim_scene_observation(config, 3)
-    plans = SimPlanPolicy(config, 3, strategies=("none", "missed_grasp")).propose(scene.observation, 2, None)
-    clean, missed = (sim_anticipator(scene)(p) for p in plans)
+    plans = SimPlanPolicy(config, 3, strategies=("none", "missed_grasp", "knocked_over")).propose(
+        scene.observation, 3, None)
+    clean, missed, knocked = (sim_anticipator(scene)(p) for p in plans)
     assert clean.num_frames == 17 and clean.coordinate_frame == "camera"
     assert (clean.counts > 0).sum() >= 3
     assert clean.num_points > missed.num_points  # an offset grasp touches the object less, if at all
+    # a hand closed before it reaches the object sweeps into it: a brief push, never a carry to the tray
+    executed = SimExecutor(config).episode(plans[2]).ground_truth["contact_patch"]
+    assert 1 <= (knocked.counts > 0).sum() <= (executed.counts > 0).sum() + 1 <= 5
 
 
 @pytest.mark.slow
@@ -45,7 +55,6 @@ def test_simulator_as_world_model_accepts_the_clean_grasp(config):
 
 
 def test_perturbed_plans_are_what_the_simulator_executes(config):
-    from contactflow.verify.sim import SimExecutor
 
     scene = sim_scene_observation(config, 3)
     plans = SimPlanPolicy(config, 3).propose(scene.observation, 6, np.random.default_rng(1))

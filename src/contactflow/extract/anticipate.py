@@ -48,7 +48,12 @@ from contactflow.extract.object_pose import (
 )
 from contactflow.extract.robot.config import RobotExtractionConfig
 from contactflow.extract.robot.contact import FingerGeometry
-from contactflow.extract.robot.frame_contact import finger_contact_frame, flow_from_frame_points, wrist_moved
+from contactflow.extract.robot.frame_contact import (
+    closed_at_object,
+    finger_contact_frame,
+    flow_from_frame_points,
+    wrist_moved,
+)
 from contactflow.extract.robot.kinematics import EpisodeKinematics
 from contactflow.extract.robot.scene import ObservedObject, moved_object_model
 from contactflow.extract.robot.tracks import FramePoints
@@ -186,13 +191,29 @@ def gripper_kinematics(spec: EmbodimentSpec, T_world_tcp: np.ndarray, gripper_st
     return EpisodeKinematics(model, spec, poses, np.asarray(T_world_tcp, float), fingers, grip)
 
 
+def swept_frames(spec: EmbodimentSpec, T_world_tcp: np.ndarray, gripper_state: np.ndarray, box: Box3D,
+                 cfg: RobotExtractionConfig) -> np.ndarray:
+    """(T,) bool: the frames of each closed run that began away from the object
+    (``closed_at_object``): a closed hand moved into it, whose fingers stay closed and push."""
+    closed = np.asarray(gripper_state, float) >= spec.gripper.closing_threshold
+    out = np.zeros(len(closed), bool)
+    away = False
+    for t in range(len(closed)):
+        if closed[t] and (t == 0 or not closed[t - 1]):
+            away = not closed_at_object(T_world_tcp[t, :3, 3], box, cfg)
+        out[t] = closed[t] and away
+    return out
+
+
 def contact_limited_state(spec: EmbodimentSpec, T_world_tcp: np.ndarray, gripper_state: np.ndarray, box: Box3D,
-                          mesh_source: str = "visual", samples: int = 600, iterations: int = 10) -> np.ndarray:
+                          mesh_source: str = "visual", samples: int = 600, iterations: int = 10,
+                          swept: np.ndarray | None = None) -> np.ndarray:
     """The finger opening a closing gripper really reaches: a plan commands "closed" (the fingers
     would meet), the real fingers stop at the object. Per frame, where the commanded state puts a
     finger inside the object's box, the state is lowered (bisection) to the largest one whose
-    fingers stay outside the box shrunk by 1 mm. Only the finger poses use it; "closed" is still
-    decided by the commanded state."""
+    fingers stay outside the box shrunk by 1 mm. Frames in ``swept`` (:func:`swept_frames`: a hand
+    closed before it reached the object) keep their state: those fingers were together before they
+    met the object. Only the finger poses use it; "closed" is still decided by the commanded state."""
     state = np.clip(np.asarray(gripper_state, float), 0, 1)
     kin = gripper_kinematics(spec, T_world_tcp, state, mesh_source)
     fingers = [FingerGeometry.of(kin, links, samples, seed=i) for i, links in enumerate(kin.finger_links)]
@@ -203,6 +224,8 @@ def contact_limited_state(spec: EmbodimentSpec, T_world_tcp: np.ndarray, gripper
                          for t in range(len(s))])
 
     bad = penetrates(state) & (state > 0)
+    if swept is not None:
+        bad &= ~np.asarray(swept, bool)
     if not bad.any():
         return state
     lo, hi = np.zeros_like(state), state.copy()
@@ -250,7 +273,8 @@ def anticipate_contact_flow(T_world_tcp: np.ndarray, gripper_state: np.ndarray, 
     if not isinstance(obj, AnticipatedObject):
         obj = object_from_surface(np.asarray(obj, np.float64), camera)
     if kinematics is None:
-        reached = contact_limited_state(spec, T_world_tcp, state, obj.model.box, cfg.mesh_source)
+        reached = contact_limited_state(spec, T_world_tcp, state, obj.model.box, cfg.mesh_source,
+                                        swept=swept_frames(spec, T_world_tcp, state, obj.model.box, cfg))
         kinematics = gripper_kinematics(spec, T_world_tcp, reached, cfg.mesh_source)
     kin = kinematics
     g = spec.gripper
@@ -282,6 +306,8 @@ def anticipate_contact_flow(T_world_tcp: np.ndarray, gripper_state: np.ndarray, 
             continue
         if closed_from is None:
             closed_from = t
+            if not closed_at_object(kin.tcp[t, :3, 3], model.box, cfg):
+                armed = False  # closed away from the object: a sweep pushes it, never holds it
         if armed and first_contact is not None and prev_free is not None and \
                 wrist_moved(kin.grip[t], first_contact, cfg.lock_motion):
             lock_t, p = prev_free

@@ -46,6 +46,14 @@ def wrist_moved(T_a: np.ndarray, T_b: np.ndarray, lock_motion: float) -> bool:
                 > lock_motion)
 
 
+def closed_at_object(tcp_xyz: np.ndarray, box, cfg: RobotExtractionConfig) -> bool:
+    """Whether a gripper that first reads closed with its TCP at ``tcp_xyz`` (3,) closed at the
+    object: within ``cfg.approach_margin`` of the object's box. A hand closed away from the object
+    (a closed hand swept into it) cannot take hold: its contact is a push, and never arms the
+    rigid carry (extraction and anticipation both)."""
+    return float(box.distance(np.asarray(tcp_xyz, float).reshape(1, 3))[0]) <= cfg.approach_margin
+
+
 def finger_contact_frame(kin: EpisodeKinematics, t: int, fingers: list[FingerGeometry], obj_t: ObservedObject,
                          fallback: ObservedObject, camera: Camera, cfg: RobotExtractionConfig, phase_id: int,
                          surface_t: np.ndarray | None = None, shift: tuple[int, int] = (0, 0),

@@ -42,7 +42,12 @@ from contactflow.extract.robot.contact import (
     FingerGeometry,
 )
 from contactflow.extract.robot.depth_filter import clean_object_points, refit_object_box
-from contactflow.extract.robot.frame_contact import finger_contact_frame, flow_from_frame_points, wrist_moved
+from contactflow.extract.robot.frame_contact import (
+    closed_at_object,
+    finger_contact_frame,
+    flow_from_frame_points,
+    wrist_moved,
+)
 from contactflow.extract.robot.kinematics import EpisodeKinematics, episode_kinematics
 from contactflow.extract.robot.render import RobotMeshes, align_to_mask, shift_image
 from contactflow.extract.robot.scene import (
@@ -571,6 +576,8 @@ def track_contact(inp: EpisodeInputs, masks: RobotMasks, scene: ObjectScene, bac
                 continue
         elif gs.closed_from is None:
             gs.closed_from = t
+            if not closed_at_object(inp.kin.tcp[t, :3, 3], gs.obj.box, cfg):
+                gs.armed = False  # closed away from the object: a sweep pushes it, never holds it
         if closed and gs.armed and gs.first_contact is not None and gs.prev_free is not None and \
                 wrist_moved(inp.kin.grip[t], gs.first_contact[1], cfg.lock_motion):
             _start_carry(inp, gs, track, t, len(fingers))
