@@ -1,6 +1,6 @@
 """The committed demo models (src/contactflow/assets/models) load and reproduce their held-out
 numbers on one clip: episode sim_1000 (seed 1000), frames 12-28, each model's own sampler steps (its
-manifest's: 1 for the v3-v7 models), seed 0, the simulator's ground-truth contact flow, as in
+manifest's: 1 for the v3-v10 models), seed 0, the simulator's ground-truth contact flow, as in
 docs/results/model_demo_heldout/results.json."""
 
 import json

@@ -201,3 +201,40 @@ contactflow demo-model evaluate-carry --model "$N=$W/cf8fail/demo_contactflow" \
     --model "contact flow, grasp height varied + footprint smear 4 px, 2 cycles=$W/cf7gha2/demo_contactflow" \
     --model "contact flow=$M/demo_contactflow" --heldout panda=$W/heldout_close_panda \
     --heldout kuka_wsg50=$W/heldout_close_kuka_wsg50 --out $W/carry_fail --clips 30
+# v10 (session 12): the silhouette and first-frame-only models through the same three cycles as the contact-flow
+# model above (cf6gha2 -> cf7gha2 -> cf8fail), from their v7 runs (runs/sil5, runs/nocf5), side by side on one thread
+# each (~26 min per cycle): the grasp-height data with the footprint jitter 0.8 (seed 5), again (seed 6), then the
+# failure data without control dropout (seed 8). control_augment only acts on a model with a control (silhouette:
+# its rendered mask is jittered like a footprint; first frame only: no control, nothing to jitter)
+for r in sil nocf; do
+  contactflow train $W/runs/${r}5/final/train_config.json --set weights=$W/runs/${r}5/final --set seed=5 \
+      --set data.source=$W/train_v10gh --set data.latents_dir=$W/latents_v10gh --set output_dir=$W/runs/${r}6gha2 \
+      --set max_steps=4000 --set control_augment=0.8 --json
+  contactflow train $W/runs/${r}6gha2/final/train_config.json --set weights=$W/runs/${r}6gha2/final --set seed=6 \
+      --set output_dir=$W/runs/${r}7gha2 --set max_steps=4000 --json
+  contactflow train $W/runs/${r}7gha2/final/train_config.json --set weights=$W/runs/${r}7gha2/final --set seed=8 \
+      --set data.source=$W/train_v11fail --set data.latents_dir=$W/latents_v11fail --set output_dir=$W/runs/${r}8fail \
+      --set max_steps=4000 --set control_dropout=0.0 --json
+done
+# package the generation (loss logs of all eight cycles) into $W/v10, then the carry table beside v7
+# (results_v10.*) and verify with the three v10 models and v7's contact-flow model on the same 30 x 6 candidates per
+# embodiment (the anticipation of session 12: a hand closed away from the object never carries it; docs/verify.md)
+cp -r $M $W/v7
+for r in cf:demo_contactflow nocf:demo_no_control sil:demo_silhouette; do
+  k=${r%%:*}; name=${r##*:}
+  cat $W/v7/$name/train_log.jsonl $W/runs/${k}6gha2/train_log.jsonl $W/runs/${k}7gha2/train_log.jsonl \
+      $W/runs/${k}8fail/train_log.jsonl > $W/train_log.jsonl
+  contactflow demo-model package --final $W/runs/${k}8fail/final --dest $W/v10/$name --steps 1 \
+      --file $W/train_log.jsonl --file $W/runs/${k}8fail/final/train_config.json
+done
+ROWS=(); rows "" $W/v10; rows " v7" $W/v7
+contactflow demo-model evaluate-carry "${ROWS[@]}" --heldout panda=$W/heldout_close_panda \
+    --heldout kuka_wsg50=$W/heldout_close_kuka_wsg50 --out $W/carry_v10 --clips 30
+for e in panda kuka_wsg50; do
+  contactflow verify --model "contact flow=$W/v10/demo_contactflow" "robot silhouette=$W/v10/demo_silhouette" \
+      "first frame only=$W/v10/demo_no_control" "contact flow v7=$W/v7/demo_contactflow" --scenes 30 --embodiment $e \
+      --policy-eval --save $W/verify_v10_save --checkpoint $W/vck_v10 --out $W/verify_v10_$e.json
+done
+contactflow demo-model evaluate --model "contact flow=$W/v10/demo_contactflow" --model "robot silhouette=$W/v10/demo_silhouette" \
+    --model "no contact flow=$W/v10/demo_no_control" --heldout $W/sim_heldout --out $W/eval_heldout_v10 \
+    --decode direct --decode first_frame_residual --decode first_frame_composite --vae-reference
