@@ -43,7 +43,6 @@ def test_precomputed_latents_are_written_once_and_used_for_training(synthetic_da
     assert rc == 2 and "other data settings" in capsys.readouterr().err
 
 
-
 def test_mixed_sources_train_on_one_latents_folder_each(synthetic_dataset, tmp_path, capsys):
     from contactflow.model.configuration_train import TrainConfig
     from contactflow.model.train import check_mixed_latents
@@ -68,6 +67,7 @@ def test_mixed_sources_train_on_one_latents_folder_each(synthetic_dataset, tmp_p
                                     "extra_sources": [{"source": "b", "latents_dir": str(latents)}]})
     with pytest.raises(ValidationError, match="one folder per mixed source"):
         check_mixed_latents(shared)
+
 
 def test_imagine_from_an_episode_by_demo_name_then_evaluate_with_one_more_command(synthetic_dataset, tmp_path,
                                                                                   capsys):

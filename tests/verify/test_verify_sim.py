@@ -55,7 +55,6 @@ def test_simulator_as_world_model_accepts_the_clean_grasp(config):
 
 
 def test_perturbed_plans_are_what_the_simulator_executes(config):
-
     scene = sim_scene_observation(config, 3)
     plans = SimPlanPolicy(config, 3).propose(scene.observation, 6, np.random.default_rng(1))
     assert [p.metadata["kind"] for p in plans[4:]] == ["perturbed", "perturbed"]

@@ -241,8 +241,8 @@ contactflow demo-model evaluate --model "contact flow=$W/v10/demo_contactflow" -
 # second samples for v10 (after copying $W/v10 into $M): the 30 fresh carry clips of v7's second sample
 # (results_v10_fresh.*) and 30 fresh verify scenes with v7's contact-flow model beside (v10_fresh_scenes.json holds
 # the summaries, policy evaluations and acceptances per kind of the two files verify wrote)
-contactflow demo-model evaluate-carry --model "contact flow=$M/demo_contactflow" --model "robot silhouette=$M/demo_silhouette" \
-    --model "first frame only=$M/demo_no_control" --heldout panda=$W/fresh_close_panda \
+ROWS=(); rows "" $M
+contactflow demo-model evaluate-carry "${ROWS[@]}" --heldout panda=$W/fresh_close_panda \
     --heldout kuka_wsg50=$W/fresh_close_kuka_wsg50 --out $W/carry_v10_fresh --clips 30
 for e in panda kuka_wsg50; do
   contactflow verify --model "contact flow=$M/demo_contactflow" "contact flow v7=$W/v7/demo_contactflow" --seed 30 \
