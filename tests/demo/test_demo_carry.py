@@ -34,7 +34,27 @@ def test_evaluate_carry_scores_every_row_and_copying_frame_0_finds_the_unmoved_c
                  "--heldout", f"panda={held}", "--out", str(out), "--steps", "1", "--no-progress"]) == 0
     saved = json.loads((out / "results.json").read_text())
     assert set(saved["panda"]["summary"]) == {"cf", "copy frame 0", "VAE round trip (cf)"}
-    assert (out / "results.md").read_text().count("| cf |") == 1
+    assert (out / "results.md").read_text().count("| cf |") == 2  # the carry table and the first-frame split
+    fraction = saved["panda"]["per_clip"][0]["first_frame_object_fraction"]
+    assert 0.0 <= fraction <= 1.5
+    split = saved["panda"]["by_first_frame"]
+    assert split["in view"]["clips"] + split["hidden"]["clips"] == 1
+
+
+def test_first_frame_split_puts_each_clip_where_its_first_frame_puts_it():
+    """A clip whose first frame hides the object (the model cannot know its colour) is scored apart."""
+    from contactflow.demo.carry import FIRST_FRAME_IN_VIEW, by_first_frame
+
+    def row(fraction, found, iou):
+        return {"first_frame_object_fraction": fraction, "m": {"detection_rate": found, "iou": iou}}
+
+    rows = [row(0.0, 0.0, 0.0), row(FIRST_FRAME_IN_VIEW - 0.01, 0.2, 0.1), row(FIRST_FRAME_IN_VIEW, 1.0, 0.6),
+            row(0.9, 0.9, 0.5)]
+    split = by_first_frame(rows, ["m"])
+    assert split["in view"]["clips"] == 2 and split["hidden"]["clips"] == 2
+    assert split["in view"]["m"]["detection_rate"]["value"] == 0.95
+    assert split["hidden"]["m"]["iou"]["value"] == 0.05
+    assert by_first_frame(rows[:1], ["m"])["in view"] == {"clips": 0}
 
 
 def test_the_committed_codec_round_trip_passes_the_trackers_bar(tmp_path):

@@ -248,3 +248,9 @@ for e in panda kuka_wsg50; do
   contactflow verify --model "contact flow=$M/demo_contactflow" "contact flow v7=$W/v7/demo_contactflow" --seed 30 \
       --scenes 30 --embodiment $e --policy-eval --out $W/verify_v10_fresh_$e.json
 done
+# session 13: results_v10.* and results_v10_fresh.* rewritten by the two evaluate-carry lines above, run with the
+# committed models ($M for the v10 rows, $W/v7 for the v7 rows), to add the "By the first frame" split
+# (first_frame_object_fraction per clip); every summary and per-clip score is unchanged
+ROWS=(); rows "" $M; rows " v7" $W/v7
+contactflow demo-model evaluate-carry "${ROWS[@]}" --heldout panda=$W/heldout_close_panda \
+    --heldout kuka_wsg50=$W/heldout_close_kuka_wsg50 --out $W/carry_v10 --clips 30

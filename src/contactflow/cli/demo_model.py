@@ -20,7 +20,7 @@ from contactflow.cli import _checks as C
 from contactflow.cli.verbs import VERBS
 from contactflow.core.atomic import atomic_write_json
 from contactflow.core.errors import ValidationError
-from contactflow.demo.carry import carry_clips, carry_table, evaluate_carry, json_ready, steps_label
+from contactflow.demo.carry import carry_clips, carry_table, evaluate_carry, first_frame_table, json_ready, steps_label
 from contactflow.demo.heldout import evaluate_demo, results_table, save_strip, write_heldout_results
 from contactflow.demo.scenes import DEMO_FRAMING, FRAMINGS, generate_demo_data
 from contactflow.model.block_pca_vae import BlockPCAVAE, fit_block_pca
@@ -207,7 +207,7 @@ def run_evaluate_carry(args) -> int:
         results[label] = r
         sampling = steps_label(models, args.steps) + (f", guidance {args.guidance:g}" if args.guidance != 1.0 else "")
         md.append(f"### {label} ({len(clips)} held-out clips, {args.size}x{args.size}, {sampling})\n\n"
-                  + carry_table(r) + "\n")
+                  + carry_table(r) + "\n\n" + first_frame_table(r) + "\n")
         atomic_write_json(out / "results.json", json_ready(results))
         (out / "results.md").write_text("\n".join(md))
         print(md[-1], flush=True)

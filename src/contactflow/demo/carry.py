@@ -13,6 +13,12 @@ the robot silhouette for a silhouette-trained model), and scored on frames 1-16 
 Rows: every model (``direct`` decoding), ``copy frame 0`` and the round trip of the truth through
 each model's VAE (the upper bound of a model on that VAE). Every summary is a mean with a 95%
 percentile-bootstrap CI over clips (``contactflow.metrics.stats``).
+
+A world model sees only the window's first frame (and the control), and the control carries no
+colour: where the robot hides most of the object in that frame, no model can know what it looks
+like. So every clip records the fraction of the object's reference pixels visible in its first
+frame, and the detection rate and IoU are also split by it (``by_first_frame``; the headline
+figures stay over all clips).
 """
 
 from __future__ import annotations
@@ -44,6 +50,10 @@ from contactflow.model.dataset import (
 
 AGENT_EXCLUDE_COVERAGE = 0.75
 """A pixel is left out of the object search when at least this fraction of it is robot."""
+FIRST_FRAME_IN_VIEW = 0.25
+"""A clip's first frame shows the object when at least this fraction of its reference pixels (the
+episode's frame 0, before the robot reaches it) are visible there."""
+SPLIT_METRICS = ("detection_rate", "iou")
 CLIP_METRICS = ("detection_rate", "centroid_error_px", "iou", "psnr_masked", "ssim_masked")
 
 
@@ -91,7 +101,8 @@ def carry_clips(heldout: str | Path, height: int, width: int, start: int = 12, n
         obj, exclude, appearance = tracked
         clips.append({"episode_id": eid, "rgb": w["rgb"], "control": w["control"],
                       "silhouette": silhouette_control(w["agent_mask"]), "agent_mask": w["agent_mask"],
-                      "object_masks": obj, "exclude": exclude, "appearance": appearance})
+                      "object_masks": obj, "exclude": exclude, "appearance": appearance,
+                      "first_frame_object_fraction": float(obj[0].sum()) / appearance.area_px})
         if max_clips is not None and len(clips) >= max_clips:
             break
     if not clips:
@@ -149,7 +160,8 @@ def evaluate_carry(models: dict, clips: list[dict], control_sources: dict | None
                 v = torch.from_numpy(c["rgb"].astype(np.float32) / 127.5 - 1.0).permute(3, 0, 1, 2)[None]
                 rt.append(m.render(m.encode_video(v.to(m.device)), c["rgb"][0])[0])
             preds[f"VAE round trip ({name})"] = rt
-    per_clip = [{"episode_id": c["episode_id"]} for c in clips]
+    per_clip = [{"episode_id": c["episode_id"], "first_frame_object_fraction": c["first_frame_object_fraction"]}
+                for c in clips]
     summary = {}
     for name, videos in preds.items():
         tracks = []
@@ -160,11 +172,44 @@ def evaluate_carry(models: dict, clips: list[dict], control_sources: dict | None
         for k in ("psnr_masked", "ssim_masked"):
             s["per_clip"][k] = bootstrap_ci([r[name][k] for r in per_clip]).to_dict()
         summary[name] = s
-    return {"summary": summary, "per_clip": per_clip, "videos": preds,
+    return {"summary": summary, "by_first_frame": by_first_frame(per_clip, list(preds)), "per_clip": per_clip,
+            "videos": preds,
             "settings": {"steps": {name: m.resolve_steps(steps) for name, m in models.items()}, "seed": seed,
                          "guidance": guidance,
                          "clips": len(clips), "decode": "direct",
                          "contact_flow": "simulator ground truth (contact_patch)"}}
+
+
+def by_first_frame(per_clip: list[dict], rows: list[str]) -> dict:
+    """Per-clip detection rate and IoU of every row, split by whether the clip's first frame shows the
+    object (:data:`FIRST_FRAME_IN_VIEW`): ``{"in view": {"clips": n, row: {metric: Estimate}}, "hidden": ...}``."""
+    out = {}
+    for part, keep in (("in view", lambda f: f >= FIRST_FRAME_IN_VIEW), ("hidden", lambda f: f < FIRST_FRAME_IN_VIEW)):
+        sub = [r for r in per_clip if keep(r["first_frame_object_fraction"])]
+        out[part] = {"clips": len(sub)}
+        if sub:
+            for row in rows:
+                out[part][row] = {k: bootstrap_ci([r[row][k] for r in sub]).to_dict() for k in SPLIT_METRICS}
+    return out
+
+
+def first_frame_table(result: dict, rows: list[str] | None = None) -> str:
+    """Markdown: detection rate and IoU per row on the clips whose first frame shows the object and on
+    those where the robot hides it (:func:`by_first_frame`)."""
+    split = result["by_first_frame"]
+    parts = [p for p in ("in view", "hidden") if split[p]["clips"]]
+    head = " | ".join(f"{p}: object found | {p}: mask IoU" for p in parts)
+    lines = [f"| row | {head} |", "|---|" + "---|" * (2 * len(parts))]
+    for name in rows or list(result["summary"]):
+        cells = []
+        for p in parts:
+            for k in ("detection_rate", "iou"):
+                e = split[p][name][k]
+                cells.append(f"{e['value']:.2f} [{e['ci_low']:.2f}, {e['ci_high']:.2f}]")
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    counts = ", ".join(f"{split[p]['clips']} {p}" for p in ("in view", "hidden"))
+    return (f"By the first frame ({counts}; in view = at least {FIRST_FRAME_IN_VIEW:g} of the object's "
+            "reference pixels visible in the frame the model is given):\n\n" + "\n".join(lines))
 
 
 def goals(result: dict, model: str, no_control: str, vae_row: str) -> dict:
