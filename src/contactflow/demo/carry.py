@@ -88,7 +88,8 @@ def carry_clips(heldout: str | Path, height: int, width: int, start: int = 12, n
                 max_clips: int | None = None) -> list[dict]:
     """The held-out windows with everything the evaluation needs (truth masks, appearance, controls)."""
     data = ContactFlowClipDataset(ClipDataConfig(source=str(heldout), num_frames=num_frames, window_stride=1,
-                                                 height=height, width=width, cache_windows=False))
+                                                 height=height, width=width, cache_windows=False,
+                                                 reference_frame=True))
     clips = []
     for index, (eid, s) in enumerate(data.windows):
         if s != start:
@@ -102,7 +103,8 @@ def carry_clips(heldout: str | Path, height: int, width: int, start: int = 12, n
         clips.append({"episode_id": eid, "rgb": w["rgb"], "control": w["control"],
                       "silhouette": silhouette_control(w["agent_mask"]), "agent_mask": w["agent_mask"],
                       "object_masks": obj, "exclude": exclude, "appearance": appearance,
-                      "first_frame_object_fraction": float(obj[0].sum()) / appearance.area_px})
+                      "first_frame_object_fraction": float(obj[0].sum()) / appearance.area_px,
+                      "reference": w["reference"]})
         if max_clips is not None and len(clips) >= max_clips:
             break
     if not clips:
@@ -144,8 +146,10 @@ def evaluate_carry(models: dict, clips: list[dict], control_sources: dict | None
         for i in tqdm(range(0, len(clips), batch), desc=f"imagine {name}", disable=not progress):
             chunk = clips[i:i + batch]
             # one batched call: one first frame and one control video per clip
+            # a model with a reference frame gets the episode's frame 0 (the scene before the robot came)
             out.extend(m.imagine(np.stack([c["rgb"][0] for c in chunk]), np.stack([c[key] for c in chunk]),
-                                 steps=steps, seed=seed + i, guidance=guidance))
+                                 steps=steps, seed=seed + i, guidance=guidance,
+                                 reference_frame=np.stack([c["reference"] for c in chunk])))
         preds[name] = out
     preds["copy frame 0"] = [np.repeat(c["rgb"][:1], len(c["rgb"]), axis=0) for c in clips]
     if vae_reference:

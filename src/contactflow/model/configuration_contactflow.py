@@ -95,6 +95,12 @@ class ModelPreset:
             hidden size cannot pass the noise through and so leaks it into the clean estimate as
             speckle; predicting the sample does not need to (Li & He 2025, "Back to Basics: Let
             Denoising Generative Models Denoise"). For models trained from scratch.
+        reference_frame: ti2v + controlnet only: the clean latent of a reference frame (the scene
+            before the actor reached the object; the first frame when none is given) is appended
+            after the clip's latent frames as one more clean frame (timestep 0, its output
+            dropped), so the model can take the object's appearance from it where the actor hides
+            the object in the first frame (as Wan2.1 VACE takes reference images). The control
+            branch does not see it. No weights change: a checkpoint trained without it loads.
         residual_latents: the model generates ``z_t - z_0`` (latent frame t minus the first
             frame's latent) instead of ``z_t``, so a static background is exactly 0. Exact for
             the demo's block codec (a static cell codes identically in every latent frame); with a
@@ -121,6 +127,7 @@ class ModelPreset:
     flow_shift: float = 3.0
     prediction: str = "velocity"
     residual_latents: bool = False
+    reference_frame: bool = False
 
     # named instances, filled below
     tiny: ClassVar[ModelPreset]
@@ -148,6 +155,9 @@ class ModelPreset:
                                   f"variant={self.variant!r}, conditioning={self.conditioning!r}")
         if self.prediction not in PREDICTIONS:
             raise ValidationError("preset.prediction", " or ".join(repr(p) for p in PREDICTIONS), repr(self.prediction))
+        if self.reference_frame and (self.conditioning, self.variant) != ("ti2v", "controlnet"):
+            raise ValidationError("preset.reference_frame", "a ti2v controlnet preset",
+                                  f"conditioning={self.conditioning!r}, variant={self.variant!r}")
         if self.two_experts and self.boundary_ratio is None:
             raise ValidationError("preset.boundary_ratio", "a ratio in (0, 1) for two experts", "None")
         n = self.transformer.get("num_layers", 40)

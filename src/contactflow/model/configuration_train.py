@@ -81,6 +81,9 @@ class TrainConfig:
             unless the source sets it. E.g. a human-demonstration dataset with its extraction
             output beside a robot dataset (the paper's all-mix). :meth:`source_configs`.
         mix: sampling weights, ``data`` first then ``extra_sources`` (normalized; None: equal).
+        reference_frame: train the model with a reference frame (``ModelPreset.reference_frame``:
+            the episode's frame 0 as one more clean latent frame); switches it on for a checkpoint
+            trained without (its weights load unchanged) and makes the data hold the reference.
     """
 
     preset: str = "tiny"
@@ -123,10 +126,13 @@ class TrainConfig:
     validation_steps: int = 8
     extra_sources: list = field(default_factory=list)
     mix: list | None = None
+    reference_frame: bool = False
 
     def __post_init__(self):
         if isinstance(self.data, dict):
             self.data = ClipDataConfig(**{**self.preset_clip(self.preset), **self.data})
+        if self.reference_frame and not self.data.reference_frame:
+            self.data = dataclasses.replace(self.data, reference_frame=True)
         if self.trainable not in TRAINABLE:
             raise ValidationError("trainable", f"one of {TRAINABLE}", repr(self.trainable))
         if self.mixed_precision not in PRECISIONS:

@@ -99,6 +99,9 @@ class ClipDataConfig:
             extraction masks); otherwise such a source is an error.
         target_fps: the clips' frame rate the model expects (its preset's ``fps``), used to choose
             ``frame_stride`` when that is None.
+        reference_frame: items also hold ``reference``, the episode's frame 0 (the scene before the
+            actor reached the object) at the clip's size, for a model with ``preset.reference_frame``
+            (``TrainConfig.reference_frame`` sets it).
     """
 
     source: str = ""
@@ -118,6 +121,7 @@ class ClipDataConfig:
     dataset_options: dict | None = None
     no_agent_mask: bool = False
     target_fps: float | None = None
+    reference_frame: bool = False
 
     def __post_init__(self):
         if self.control_source not in CONTROL_SOURCES:
@@ -308,9 +312,10 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
             self._embodiments.add(episode.robot.embodiment)
         elif episode.hands:
             self._embodiments.add("human")
+        reference = w["plan"].rgb(np.asarray(stream.rgb[0])) if c.reference_frame else None
         return {"rgb": w["rgb"], "control": w["control"], "agent_mask": w["agent_mask"], "object_mask": objects,
                 "camera": w["camera"], "flow": flow, "prompt": episode.language or "", "episode_id": eid,
-                "start": start, "episode": episode}
+                "start": start, "episode": episode, "reference": reference}
 
     def checkpoint_processor(self) -> ContactFlowProcessor:
         """:attr:`processor` plus what the windows read so far say about the training inputs (source
@@ -332,7 +337,7 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
             w = {"rgb": full["rgb"], "control_index": flat, "control_values": values, "shape": (T, C, H, W),
                  "agent_mask": full["agent_mask"], "object_mask": full["object_mask"], "prompt": full["prompt"],
                  "episode_id": full["episode_id"],
-                 "start": int(full["start"])}
+                 "start": int(full["start"]), "reference": full["reference"]}
             if self.config.cache_windows:
                 self._cache[index] = w
         T, C, H, W = w["shape"]
@@ -346,6 +351,8 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
                             else torch.from_numpy(w["object_mask"].astype(np.float32))),
             "prompt": w["prompt"], "episode_id": w["episode_id"], "start": w["start"],
         }
+        if w["reference"] is not None:
+            item["reference"] = self.processor.to_model(w["reference"])[0]  # (3, 1, H, W)
         if self._latents is not None:
             item.update(self._load_latents(index))
         return item
@@ -369,6 +376,7 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
         d.pop("control_source")  # latents encode the video only; any control may train on them
         d.pop("no_agent_mask")
         d.pop("target_fps")  # only chooses frame_stride, which is recorded
+        d.pop("reference_frame")  # the reference is encoded at training time, not stored with the latents
         if d.get("dataset_options") is None:  # manifests written before the field existed stay valid
             d.pop("dataset_options")
         return {"data": d, "windows": [list(w) for w in self.windows]}

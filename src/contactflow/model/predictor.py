@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from contactflow.core.camera import Camera
+from contactflow.core.errors import ValidationError
 from contactflow.core.flow import ContactFlow
 from contactflow.model.configuration_contactflow import ModelPreset
 from contactflow.model.model_names import DEMO_MODELS_DIR, resolve_model
@@ -82,7 +83,8 @@ class WorldModel:
         return self.processor.prepare(first_frame, flows, camera, embodiment)
 
     def imagine(self, first_frame: np.ndarray, flow: ContactFlow, camera: Camera | None = None,
-                settings: ImagineSettings | None = None, embodiment: str | None = None) -> np.ndarray:
+                settings: ImagineSettings | None = None, embodiment: str | None = None,
+                reference_frame: np.ndarray | None = None) -> np.ndarray:
         """Imagine the clip that follows ``first_frame`` when the contacts move as ``flow`` says.
 
         Args:
@@ -91,29 +93,40 @@ class WorldModel:
             camera: the camera of ``first_frame`` (None: the flow's own camera).
             settings: sampling settings (defaults: 30 steps, no guidance, seed 0, direct decoding).
             embodiment: the actor's name, checked against the training embodiments (a warning).
+            reference_frame: for a model trained with a reference frame (``preset.reference_frame``):
+                the same camera's view before the actor reached the object, shaped as
+                ``first_frame`` (None: the first frame itself); other models ignore it.
 
         Returns:
             (T, h, w, 3) uint8 at model resolution (``processor.config`` height x width); frame 0
             is the model's rendering of the first frame.
         """
-        return self.imagine_batch(first_frame, [flow], camera, settings, embodiment)[0]
+        return self.imagine_batch(first_frame, [flow], camera, settings, embodiment, reference_frame)[0]
 
     def imagine_batch(self, first_frame: np.ndarray, flows: list[ContactFlow], camera: Camera | None = None,
-                      settings: ImagineSettings | None = None, embodiment: str | None = None) -> np.ndarray:
+                      settings: ImagineSettings | None = None, embodiment: str | None = None,
+                      reference_frame: np.ndarray | None = None) -> np.ndarray:
         """Imagine one clip per candidate flow from one first frame (one sampling batch).
 
         Args:
             first_frame: (H, W, 3) uint8.
             flows: K ContactFlows of :attr:`num_frames` frames each.
-            camera, settings, embodiment: as in :meth:`imagine`.
+            camera, settings, embodiment, reference_frame: as in :meth:`imagine`.
 
         Returns:
             (K, T, h, w, 3) uint8.
         """
         s = settings or ImagineSettings()
         inputs = self.prepare(first_frame, list(flows), camera, embodiment)
+        reference = None
+        if reference_frame is not None:
+            if np.shape(reference_frame) != np.shape(first_frame):
+                raise ValidationError("reference_frame", f"an image shaped as the first frame {np.shape(first_frame)}",
+                                      f"shape {np.shape(reference_frame)}")
+            reference = inputs.plan.rgb(np.asarray(reference_frame))
         return self.model.imagine(inputs.first_frame, inputs.control, prompt=s.prompt, steps=s.steps,
-                                  guidance=s.guidance, seed=s.seed, control_scale=s.control_scale, decode=s.decode)
+                                  guidance=s.guidance, seed=s.seed, control_scale=s.control_scale, decode=s.decode,
+                                  reference_frame=reference)
 
 
 def load_world_model(name_or_path: str | Path, device: str | torch.device = "cpu",

@@ -51,7 +51,8 @@ def control_video(contact_flow, height: int, width: int, camera=None, splat_radi
 
 @torch.no_grad()
 def sample_latents(model, first_frame: np.ndarray, control: torch.Tensor, prompt: str | None = None,
-                   steps: int = 30, guidance: float = 1.0, seed: int = 0, control_scale: float = 1.0) -> torch.Tensor:
+                   steps: int = 30, guidance: float = 1.0, seed: int = 0, control_scale: float = 1.0,
+                   reference: np.ndarray | None = None) -> torch.Tensor:
     """Sample (K, z, T', H', W') latents of the clips that follow ``first_frame`` under ``control``.
 
     Args:
@@ -61,6 +62,8 @@ def sample_latents(model, first_frame: np.ndarray, control: torch.Tensor, prompt
         control: (K, 7, T, H, W) float32 control video (:func:`control_video`).
         guidance: ``v_uncond + g (v_cond - v_uncond)`` with the control zeroed for ``v_uncond``.
         seed: noise seed (same seed, same result).
+        reference: for a model with ``preset.reference_frame``: the reference frame, shaped as
+            ``first_frame`` (None: the first frame itself); ignored by other models.
 
     Returns:
         The final latents; latent frame 0 is the first frame's own (``z0``).
@@ -68,12 +71,16 @@ def sample_latents(model, first_frame: np.ndarray, control: torch.Tensor, prompt
     K, _, T = control.shape[:3]
     H, W = first_frame.shape[-3:-1]
     device = model.device
+    if reference is not None and np.shape(reference) != np.shape(first_frame):
+        raise ValidationError("reference_frame", f"an image shaped as the first frame {np.shape(first_frame)}",
+                              f"shape {np.shape(reference)}")
     if first_frame.ndim == 4:  # one first frame per candidate: (K, H, W, 3)
-        frames = frames_to_unit(first_frame).permute(0, 3, 1, 2)[:, :, None]
-        cond = model.first_frame_latents(frames.to(device), T)
+        def unit(f):
+            return frames_to_unit(f).permute(0, 3, 1, 2)[:, :, None].to(device)
+        cond = model.first_frame_latents(unit(first_frame), T, None if reference is None else unit(reference))
     else:
-        frame = frame_tensor(first_frame).to(device)
-        cond1 = model.first_frame_latents(frame, T)
+        ref = None if reference is None else frame_tensor(reference).to(device)
+        cond1 = model.first_frame_latents(frame_tensor(first_frame).to(device), T, ref)
         cond = {k: v.expand(K, *v.shape[1:]) for k, v in cond1.items()}
     text = model.encode_prompt([prompt or ""]).expand(K, -1, -1)
     control = control.to(device)

@@ -124,6 +124,9 @@ class TrainingModule(torch.nn.Module):
         latents = cond.pop("latents")
         if "z0" not in cond:
             cond["z0"] = (cond["cond"] if "cond" in cond else latents)[:, :, :1]
+        if model.preset.reference_frame:
+            with torch.no_grad():
+                cond["ref"] = model.encode_video(batch["reference"])
         control = batch["control"] if c.use_control else torch.zeros_like(batch["control"])
         if c.use_control and c.control_augment > 0:
             control = jitter_footprint(control, c.control_augment)
@@ -137,8 +140,16 @@ class TrainingModule(torch.nn.Module):
 def load_model(config: TrainConfig) -> ContactFlowWorldModel:
     """The starting model: random (tiny presets, no weights) or from ``config.weights``."""
     preset = get_preset(config.preset)
+    if config.reference_frame:
+        preset = preset.replace(reference_frame=True)
     if config.weights:
-        return ContactFlowWorldModel.from_pretrained(config.weights, preset=preset)
+        model = ContactFlowWorldModel.from_pretrained(config.weights, preset=preset)
+        if model.preset.reference_frame and not config.reference_frame:
+            raise ValidationError("reference_frame", "true: the checkpoint was trained with a reference frame",
+                                  "false", config.weights)
+        if config.reference_frame:
+            model.preset = model.preset.replace(reference_frame=True)
+        return model
     if preset.hf_repo is not None:
         raise MissingWeightsError(preset.hf_repo, preset.default_weights_dir(), f"https://huggingface.co/{preset.hf_repo}",
                                   hint="pass weights=<local Wan diffusers directory>")

@@ -360,10 +360,16 @@ class ContactFlowWorldModel:
         return out
 
     @torch.no_grad()
-    def first_frame_latents(self, first_frame: torch.Tensor, num_frames: int) -> dict[str, torch.Tensor]:
-        """Conditioning latents of a (B, 3, 1, H, W) first frame for a clip of ``num_frames``."""
+    def first_frame_latents(self, first_frame: torch.Tensor, num_frames: int,
+                            reference: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """Conditioning latents of a (B, 3, 1, H, W) first frame for a clip of ``num_frames``; with
+        ``preset.reference_frame`` also ``ref``, the latent of ``reference`` (B, 3, 1, H, W; None:
+        the first frame)."""
         if self.preset.conditioning == "ti2v":
-            return {"z0": self.encode_video(first_frame)}
+            out = {"z0": self.encode_video(first_frame)}
+            if self.preset.reference_frame:
+                out["ref"] = out["z0"] if reference is None else self.encode_video(reference)
+            return out
         B, _, _, H, W = first_frame.shape
         zeros = first_frame.new_zeros(B, 3, num_frames - 1, H, W)
         cond = self.encode_video(torch.cat([first_frame, zeros], dim=2))
@@ -431,6 +437,9 @@ class ContactFlowWorldModel:
             tokens_per_frame = (H // p[1]) * (W // p[2])
             t = t[:, None].repeat(1, T * tokens_per_frame)
             t[:, :tokens_per_frame] = 0.0  # z0 tokens are clean
+            if self.preset.reference_frame:
+                return self._reference_velocity(transformer, branch, x.to(dtype), t, cond["ref"].to(dtype), text,
+                                                control.to(dtype), control_scale, tokens_per_frame)
         elif mode == "i2v":
             B, _, T, H, W = noisy.shape
             mask = torch.zeros(B, self.preset.vae_temporal, T, H, W, dtype=noisy.dtype, device=noisy.device)
@@ -447,6 +456,17 @@ class ContactFlowWorldModel:
         residuals = branch(x, t, text, control, conditioning_scale=control_scale)
         return wan_forward(transformer, x, t, text, block_residuals=residuals,
                            residual_stride=self.preset.branch_stride)
+
+    def _reference_velocity(self, transformer, branch, x, t, ref, text, control, control_scale, tokens_per_frame):
+        """``preset.reference_frame``: the branch sees the clip; the backbone sees the clip and then
+        the clean reference frame (its tokens last, timestep 0, no control residual); the
+        reference's output frame is dropped."""
+        residuals = branch(x, t, text, control, conditioning_scale=control_scale)
+        residuals = [torch.nn.functional.pad(r, (0, 0, 0, tokens_per_frame)) for r in residuals]
+        t_ref = torch.cat([t, t.new_zeros(t.shape[0], tokens_per_frame)], dim=1)
+        out = wan_forward(transformer, torch.cat([x, ref], dim=2), t_ref, text, block_residuals=residuals,
+                          residual_stride=self.preset.branch_stride)
+        return out[:, :, :-1]
 
     # ------------------------------------------------------------------ training
     def training_loss(self, latents: torch.Tensor, cond: dict[str, torch.Tensor], control: torch.Tensor,
@@ -505,7 +525,8 @@ class ContactFlowWorldModel:
     @torch.no_grad()
     def imagine(self, first_frame, contact_flow, prompt: str | None = None, steps: int | None = None,
                 guidance: float = 1.0, seed: int = 0, splat_radius: int = 0, camera=None,
-                control_scale: float = 1.0, return_latents: bool = False, decode: str = "direct"):
+                control_scale: float = 1.0, return_latents: bool = False, decode: str = "direct",
+                reference_frame=None):
         """Imagine the clip that follows ``first_frame`` under ``contact_flow``.
 
         Args:
@@ -539,6 +560,10 @@ class ContactFlowWorldModel:
                 region in inpainting, except the model predicts the mask; for weak VAEs whose
                 reconstruction of a static background is the error floor (not the paper's setting).
 
+            reference_frame: for a model with ``preset.reference_frame``: the scene before the actor
+                reached the object, shaped as ``first_frame`` (None: the first frame itself, right
+                when the first frame is the scene's start); other models ignore it.
+
         Returns:
             (T, H, W, 3) uint8, or (K, T, H, W, 3) for a list / 5-D control.
         """
@@ -556,7 +581,8 @@ class ContactFlowWorldModel:
         if per_candidate and len(first) != control.shape[0]:
             raise ValidationError("first_frame", f"{control.shape[0]} first frames (one per candidate)",
                                   f"{len(first)}")
-        x = sample_latents(self, first, control, prompt, self.resolve_steps(steps), guidance, seed, control_scale)
+        x = sample_latents(self, first, control, prompt, self.resolve_steps(steps), guidance, seed, control_scale,
+                           reference=None if reference_frame is None else np.asarray(reference_frame))
         if return_latents:
             return x
         if per_candidate:
