@@ -66,7 +66,8 @@ def evaluate_demo(models: dict, heldout: str | Path, start: int = 12, num_frames
     first = reference.preset
     data = ContactFlowClipDataset(ClipDataConfig(source=str(heldout), num_frames=num_frames, window_stride=1,
                                                  height=first.height, width=first.width, cache_windows=False,
-                                                 flow_dir=None if flow_dir is None else str(flow_dir)))
+                                                 flow_dir=None if flow_dir is None else str(flow_dir),
+                                                 reference_frame=True))
     indices = [i for i, (_, s) in enumerate(data.windows) if s == start]
     needs_static = any(d != "direct" for d in decodes)  # models that share a VAE share its static reference
     vae_keys = {name: vae_fingerprint(m.vae) for name, m in models.items()} if needs_static else {}
@@ -87,7 +88,9 @@ def evaluate_demo(models: dict, heldout: str | Path, start: int = 12, num_frames
         sources = control_sources or {}
         for name, m in models.items():
             ctrl = silhouette_control(agent) if sources.get(name) == "robot_silhouette" else control
-            latents = m.imagine(gt[0], ctrl, steps=steps, seed=seed, guidance=guidance, return_latents=True)
+            # a model with a reference frame gets the episode's frame 0 (the scene before the robot came)
+            latents = m.imagine(gt[0], ctrl, steps=steps, seed=seed, guidance=guidance, return_latents=True,
+                                reference_frame=w["reference"])
             static = None
             if needs_static:
                 key = vae_keys[name]
