@@ -1,13 +1,16 @@
 """preset.reference_frame: the scene before the actor reached the object, given beside the first frame."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
+from safetensors.torch import load_file
 
 from contactflow.core.errors import ValidationError
 from contactflow.model.configuration_contactflow import ModelPreset
 from contactflow.model.configuration_train import TrainConfig
-from contactflow.model.dataset import ClipDataConfig, ContactFlowClipDataset
+from contactflow.model.dataset import ClipDataConfig, ContactFlowClipDataset, precompute_latents
 from contactflow.model.train import load_model, train
 from contactflow.model.world_model import ContactFlowWorldModel
 
@@ -94,6 +97,13 @@ def test_training_with_a_reference_frame_feeds_the_episodes_frame_0(synthetic_da
     train(config, progress=False)
     trained = ContactFlowWorldModel.from_pretrained(tmp_path / "run" / "final")
     assert trained.preset.reference_frame
+    # precomputed latents hold the clip's latents only; the reference is encoded from the batch
+    latents = precompute_latents(trained, dataset, tmp_path / "lat", progress=False)
+    stored = load_file(str(latents / "0000000.safetensors"))
+    assert "ref" not in stored and "z0" in stored
+    on_latents = dataclasses.replace(config, output_dir=str(tmp_path / "lat_run"),
+                                     data=dataclasses.replace(config.data, latents_dir=str(latents)))
+    assert train(on_latents, progress=False)["steps"] == 2
     # a reference-frame checkpoint trained further without the reference is refused
     again = TrainConfig(preset="tiny", data=data, output_dir=str(tmp_path / "again"),
                         weights=str(tmp_path / "run" / "final"))

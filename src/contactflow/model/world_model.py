@@ -356,7 +356,8 @@ class ContactFlowWorldModel:
             vace, ``inactive`` (same as cond) and ``reactive`` (latents of an all-zero clip).
         """
         out = {"latents": self.encode_video(video)}
-        out.update(self.first_frame_latents(video[:, :, :1], video.shape[2]))
+        # a reference frame is not the clip's: training encodes the batch's own (never stored with the latents)
+        out.update({k: v for k, v in self.first_frame_latents(video[:, :, :1], video.shape[2]).items() if k != "ref"})
         return out
 
     @torch.no_grad()
