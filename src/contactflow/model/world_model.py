@@ -560,7 +560,6 @@ class ContactFlowWorldModel:
                 pixels (see :func:`composite_with_first_frame`). Like pasting back the unmasked
                 region in inpainting, except the model predicts the mask; for weak VAEs whose
                 reconstruction of a static background is the error floor (not the paper's setting).
-
             reference_frame: for a model with ``preset.reference_frame``: the scene before the actor
                 reached the object, shaped as ``first_frame`` (None: the first frame itself, right
                 when the first frame is the scene's start); other models ignore it.
