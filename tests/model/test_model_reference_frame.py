@@ -85,7 +85,7 @@ def test_training_with_a_reference_frame_feeds_the_episodes_frame_0(synthetic_da
     data = ClipDataConfig(source=str(synthetic_dataset), num_frames=9, window_stride=2, height=32, width=32)
     config = TrainConfig(preset="tiny", data=data, output_dir=str(tmp_path / "run"), max_steps=2, batch_size=2,
                          checkpoint_every=0, log_every=1, warmup_steps=0, learning_rate=1e-3, trainable="all",
-                         reference_frame=True)
+                         reference_frame=True, first_frame_object_dropout=0.5)
     assert config.data.reference_frame
     dataset = ContactFlowClipDataset(config.data)
     later = next(i for i, (_, start) in enumerate(dataset.windows) if start > 0)
@@ -131,3 +131,24 @@ def test_the_user_api_crops_the_reference_as_the_first_frame():
     assert not np.array_equal(plain, wm.imagine(first, flow, settings=s, reference_frame=before))
     with pytest.raises(ValidationError, match="reference_frame"):
         wm.imagine(first, flow, settings=s, reference_frame=before[:64])
+
+
+def test_hiding_the_object_in_the_first_frame_paints_out_its_pixels_only():
+    from contactflow.model.augment import hide_first_frame_object
+
+    torch.manual_seed(0)
+    video = torch.rand(2, 3, 5, 16, 16) * 2 - 1
+    mask = torch.zeros(2, 5, 16, 16)
+    mask[:, 0, 6:9, 6:9] = 1.0
+    out = hide_first_frame_object(video, mask, 1.0)
+    assert out.shape == (2, 3, 1, 16, 16)
+    hole = torch.zeros(16, 16, dtype=torch.bool)
+    hole[5:10, 5:10] = True  # the object grown by one pixel
+    for b in range(2):
+        painted = out[b, :, 0][:, hole]
+        assert torch.allclose(painted, painted[:, :1].expand_as(painted))  # one fill colour
+        assert torch.allclose(painted[:, 0], video[b, :, 0][:, ~hole].mean(dim=1))
+        assert torch.equal(out[b, :, 0][:, ~hole], video[b, :, 0][:, ~hole])
+    assert torch.equal(hide_first_frame_object(video, mask, 0.0), video[:, :, :1])
+    with pytest.raises(ValidationError, match="first_frame_object_dropout"):
+        TrainConfig(preset="tiny", first_frame_object_dropout=0.5)  # no reference frame: refused

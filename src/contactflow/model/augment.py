@@ -79,3 +79,32 @@ def jitter_footprint(control: torch.Tensor, probability: float) -> torch.Tensor:
             limit = torch.quantile(proj[here], float(keep[b]))
             out[b, :, t] = out[b, :, t] * ~(here & (proj > limit))
     return out
+
+
+def hide_first_frame_object(video: torch.Tensor, object_mask: torch.Tensor, probability: float) -> torch.Tensor:
+    """For a model with a reference frame: per clip with ``probability``, paint the object out of the
+    first frame (its pixels, grown by one, filled with the mean colour of the frame's other pixels),
+    as when the robot hides it there, so that the object's look can only come from the reference
+    frame. The measured need: the demo model fine-tuned with a reference frame but no such clips
+    left its imagined object unchanged by the reference (about 1 grey level of 255).
+
+    Args:
+        video: (B, 3, T, H, W) clip in [-1, 1].
+        object_mask: (B, T, H, W) the object's pixels (1 = object).
+        probability: chance per clip (global torch RNG: resumable).
+
+    Returns:
+        (B, 3, 1, H, W) first frames, the chosen ones edited; ``video`` is not modified.
+    """
+    if not 0.0 <= probability <= 1.0:
+        raise ValidationError("first_frame_object_dropout", "a probability in [0, 1]", repr(probability))
+    first = video[:, :, :1].clone()
+    chosen = torch.rand(video.shape[0]) < probability
+    grown = torch.nn.functional.max_pool2d(object_mask[:, :1].float(), 3, stride=1, padding=1) > 0  # (B, 1, H, W)
+    for b in torch.nonzero(chosen).flatten().tolist():
+        hole = grown[b, 0]
+        if not bool(hole.any()) or bool(hole.all()):
+            continue
+        fill = first[b, :, 0][:, ~hole].mean(dim=1)  # (3,)
+        first[b, :, 0][:, hole] = fill[:, None]
+    return first

@@ -81,6 +81,9 @@ class TrainConfig:
             unless the source sets it. E.g. a human-demonstration dataset with its extraction
             output beside a robot dataset (the paper's all-mix). :meth:`source_configs`.
         mix: sampling weights, ``data`` first then ``extra_sources`` (normalized; None: equal).
+        first_frame_object_dropout: with a reference frame: the chance per clip that the object is
+            painted out of the first frame the model is given (``augment.hide_first_frame_object``),
+            so its look can only come from the reference.
         reference_frame: train the model with a reference frame (``ModelPreset.reference_frame``:
             the episode's frame 0 as one more clean latent frame); switches it on for a checkpoint
             trained without (its weights load unchanged) and makes the data hold the reference.
@@ -127,6 +130,7 @@ class TrainConfig:
     extra_sources: list = field(default_factory=list)
     mix: list | None = None
     reference_frame: bool = False
+    first_frame_object_dropout: float = 0.0
 
     def __post_init__(self):
         if isinstance(self.data, dict):
@@ -145,6 +149,13 @@ class TrainConfig:
             raise ValidationError("object_weight", "a positive finite loss weight", repr(self.object_weight))
         if not 0.0 <= self.control_dropout < 1.0:
             raise ValidationError("control_dropout", "a probability in [0, 1)", repr(self.control_dropout))
+        if not 0.0 <= self.first_frame_object_dropout <= 1.0:
+            raise ValidationError("first_frame_object_dropout", "a probability in [0, 1]",
+                                  repr(self.first_frame_object_dropout))
+        if self.first_frame_object_dropout > 0 and not self.reference_frame:
+            raise ValidationError("first_frame_object_dropout", "0 unless reference_frame is true (without a "
+                                  "reference the hidden object's look is nowhere)",
+                                  repr(self.first_frame_object_dropout))
         if not 0.0 <= self.control_augment <= 1.0:
             raise ValidationError("control_augment", "a probability in [0, 1]", repr(self.control_augment))
         if self.log_with not in TRACKERS:

@@ -28,7 +28,7 @@ from contactflow.core.errors import FileFormatError, MissingWeightsError, Valida
 from contactflow.core.video import write_video
 from contactflow.core.viz import side_by_side
 from contactflow.model import train_state as ckpt
-from contactflow.model.augment import jitter_footprint
+from contactflow.model.augment import hide_first_frame_object, jitter_footprint
 from contactflow.model.checkpoint import strip_machine_paths, write_diffusers_index, write_model_card
 from contactflow.model.configuration_contactflow import check_clip_size, get_preset
 from contactflow.model.configuration_train import TrainConfig
@@ -127,6 +127,9 @@ class TrainingModule(torch.nn.Module):
         if model.preset.reference_frame:
             with torch.no_grad():
                 cond["ref"] = model.encode_video(batch["reference"])
+                if c.first_frame_object_dropout > 0:
+                    first = hide_first_frame_object(batch["video"], batch["object_mask"], c.first_frame_object_dropout)
+                    cond["z0"] = model.encode_video(first)
         control = batch["control"] if c.use_control else torch.zeros_like(batch["control"])
         if c.use_control and c.control_augment > 0:
             control = jitter_footprint(control, c.control_augment)
@@ -149,11 +152,21 @@ def load_model(config: TrainConfig) -> ContactFlowWorldModel:
                                   "false", config.weights)
         if config.reference_frame:
             model.preset = model.preset.replace(reference_frame=True)
+        check_object_dropout(config, model.preset)
         return model
     if preset.hf_repo is not None:
         raise MissingWeightsError(preset.hf_repo, preset.default_weights_dir(), f"https://huggingface.co/{preset.hf_repo}",
                                   hint="pass weights=<local Wan diffusers directory>")
+    check_object_dropout(config, preset)
     return ContactFlowWorldModel.from_preset(preset, seed=config.seed)
+
+
+def check_object_dropout(config: TrainConfig, preset) -> None:
+    """``first_frame_object_dropout`` edits the first frame's latent only where that latent is just
+    the condition (a residual-latent model's targets are relative to it)."""
+    if config.first_frame_object_dropout > 0 and preset.residual_latents:
+        raise ValidationError("first_frame_object_dropout", "0 for a residual-latent preset (its targets are "
+                              "relative to the first frame's latent)", repr(config.first_frame_object_dropout))
 
 
 def trainable_parameters(model: ContactFlowWorldModel, config: TrainConfig) -> dict[str, torch.nn.Parameter]:
