@@ -254,3 +254,32 @@ done
 ROWS=(); rows "" $M; rows " v7" $W/v7
 contactflow demo-model evaluate-carry "${ROWS[@]}" --heldout panda=$W/heldout_close_panda \
     --heldout kuka_wsg50=$W/heldout_close_kuka_wsg50 --out $W/carry_v10 --clips 30
+# session 13, the reference-frame lever (docs/results/model_carry/levers_reference_frame.{json,md}; contact flow only,
+# fine-tuned from v10's final weights on the failure data, ~0.3-0.45 s/step here): one cycle without / with the
+# reference frame; a second at window stride 1 (its own latents); a third with the cube painted out of 30% of the
+# first frames. Then the carry tables on both samples and the sensitivity probe
+for r in noref:false ref:true; do
+  n=${r%%:*}; v=${r##*:}
+  contactflow train $W/runs/cf8fail/final/train_config.json --set weights=$W/runs/cf8fail/final --set seed=9 \
+      --set output_dir=$W/runs/cf9$n --set max_steps=3000 --set reference_frame=$v --json
+done
+contactflow train $W/runs/cf9ref/final/train_config.json --set weights=$W/runs/cf9ref/final --set seed=10 \
+    --set output_dir=$W/runs/cf10ref --set max_steps=4000 --set data.window_stride=1 \
+    --precompute-latents $W/latents_v11fail_s1 --set reference_frame=true --json
+contactflow train $W/runs/cf9noref/final/train_config.json --set weights=$W/runs/cf9noref/final --set seed=10 \
+    --set output_dir=$W/runs/cf10noref --set max_steps=4000 --set data.window_stride=1 \
+    --set data.latents_dir=$W/latents_v11fail_s1 --json
+contactflow train $W/runs/cf10ref/final/train_config.json --set weights=$W/runs/cf10ref/final --set seed=11 \
+    --set output_dir=$W/runs/cf11refdrop --set max_steps=3000 --set reference_frame=true \
+    --set first_frame_object_dropout=0.3 --json
+REF=(--model "contact flow v10=$M/demo_contactflow"
+     --model "v10 + 1 cycle=$W/runs/cf9noref/final" --model "v10 + 1 cycle, reference frame=$W/runs/cf9ref/final"
+     --model "v10 + 2 cycles=$W/runs/cf10noref/final" --model "v10 + 2 cycles, reference frame=$W/runs/cf10ref/final"
+     --model "v10 + 3 cycles, reference frame, object hidden in 30% of first frames=$W/runs/cf11refdrop/final")
+for s in heldout fresh; do
+  contactflow demo-model evaluate-carry "${REF[@]}" --steps 1 --heldout panda=$W/${s}_close_panda \
+      --heldout kuka_wsg50=$W/${s}_close_kuka_wsg50 --out $W/carry_reference_$s --clips 30
+  for r in cf9ref cf10ref cf11refdrop; do
+    python docs/results/model_carry/reference_sensitivity.py $W/runs/$r/final $W/${s}_close_panda
+  done
+done
