@@ -283,3 +283,16 @@ for s in heldout fresh; do
     python docs/results/model_carry/reference_sensitivity.py $W/runs/$r/final $W/${s}_close_panda
   done
 done
+# the fourth cycle of the reference-frame line (levers_reference_frame.md, "Fourth cycle"), its carry tables beside
+# v10 on both samples, and its sensitivity probe
+contactflow train $W/runs/cf11refdrop/final/train_config.json --set weights=$W/runs/cf11refdrop/final --set seed=12 \
+    --set output_dir=$W/runs/cf12refdrop --set max_steps=2500 --set learning_rate=0.0002 --set reference_frame=true \
+    --set first_frame_object_dropout=0.15 --json
+REF4=(--model "contact flow v10=$M/demo_contactflow" --model "v10 + 2 cycles, reference frame=$W/runs/cf10ref/final"
+      --model "v10 + 3 cycles, reference frame, object hidden in 30% of first frames=$W/runs/cf11refdrop/final"
+      --model "v10 + 4 cycles, reference frame, object hidden in 15% of first frames, lr 2e-4=$W/runs/cf12refdrop/final")
+for s in heldout fresh; do
+  contactflow demo-model evaluate-carry "${REF4[@]}" --steps 1 --heldout panda=$W/${s}_close_panda \
+      --heldout kuka_wsg50=$W/${s}_close_kuka_wsg50 --out $W/carry_reference4_$s --clips 30
+  python docs/results/model_carry/reference_sensitivity.py $W/runs/cf12refdrop/final $W/${s}_close_panda
+done
