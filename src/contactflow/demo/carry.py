@@ -188,8 +188,8 @@ def by_first_frame(per_clip: list[dict], rows: list[str]) -> dict:
     """Per-clip detection rate and IoU of every row, split by whether the clip's first frame shows the
     object (:data:`FIRST_FRAME_IN_VIEW`): ``{"in view": {"clips": n, row: {metric: Estimate}}, "hidden": ...}``."""
     out = {}
-    for part, keep in (("in view", lambda f: f >= FIRST_FRAME_IN_VIEW), ("hidden", lambda f: f < FIRST_FRAME_IN_VIEW)):
-        sub = [r for r in per_clip if keep(r["first_frame_object_fraction"])]
+    for part, in_view in (("in view", True), ("hidden", False)):
+        sub = [r for r in per_clip if (r["first_frame_object_fraction"] >= FIRST_FRAME_IN_VIEW) == in_view]
         out[part] = {"clips": len(sub)}
         if sub:
             for row in rows:
@@ -207,7 +207,7 @@ def first_frame_table(result: dict, rows: list[str] | None = None) -> str:
     for name in rows or list(result["summary"]):
         cells = []
         for p in parts:
-            for k in ("detection_rate", "iou"):
+            for k in SPLIT_METRICS:
                 e = split[p][name][k]
                 cells.append(f"{e['value']:.2f} [{e['ci_low']:.2f}, {e['ci_high']:.2f}]")
         lines.append(f"| {name} | " + " | ".join(cells) + " |")

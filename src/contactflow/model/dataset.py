@@ -209,6 +209,7 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
                                   f"{len(ids)} episodes, none long enough")
         self._episodes: OrderedDict = OrderedDict()
         self._masks: dict[str, np.ndarray] = {}
+        self._references: dict[str, np.ndarray] = {}  # episode id -> its frame 0 at clip size
         self._cache: dict[int, dict] = {}
         self._latents = self._open_latents() if config.latents_dir else None
         fps = float(getattr(self.dataset, "fps", 0) or 0) / config.frame_stride
@@ -312,7 +313,11 @@ class ContactFlowClipDataset(torch.utils.data.Dataset):
             self._embodiments.add(episode.robot.embodiment)
         elif episode.hands:
             self._embodiments.add("human")
-        reference = w["plan"].rgb(np.asarray(stream.rgb[0])) if c.reference_frame else None
+        reference = None
+        if c.reference_frame:
+            if eid not in self._references:
+                self._references[eid] = w["plan"].rgb(np.asarray(stream.rgb[0]))
+            reference = self._references[eid]
         return {"rgb": w["rgb"], "control": w["control"], "agent_mask": w["agent_mask"], "object_mask": objects,
                 "camera": w["camera"], "flow": flow, "prompt": episode.language or "", "episode_id": eid,
                 "start": start, "episode": episode, "reference": reference}

@@ -129,7 +129,10 @@ class TrainingModule(torch.nn.Module):
                 cond["ref"] = model.encode_video(batch["reference"])
                 if c.first_frame_object_dropout > 0:
                     first = hide_first_frame_object(batch["video"], batch["object_mask"], c.first_frame_object_dropout)
-                    cond["z0"] = model.encode_video(first)
+                    edited = (first != batch["video"][:, :, :1]).flatten(1).any(dim=1)
+                    if bool(edited.any()):  # only the painted-out frames need the VAE again
+                        cond["z0"] = cond["z0"].clone()
+                        cond["z0"][edited] = model.encode_video(first[edited]).to(cond["z0"])
         control = batch["control"] if c.use_control else torch.zeros_like(batch["control"])
         if c.use_control and c.control_augment > 0:
             control = jitter_footprint(control, c.control_augment)
@@ -143,22 +146,20 @@ class TrainingModule(torch.nn.Module):
 def load_model(config: TrainConfig) -> ContactFlowWorldModel:
     """The starting model: random (tiny presets, no weights) or from ``config.weights``."""
     preset = get_preset(config.preset)
-    if config.reference_frame:
-        preset = preset.replace(reference_frame=True)
     if config.weights:
         model = ContactFlowWorldModel.from_pretrained(config.weights, preset=preset)
         if model.preset.reference_frame and not config.reference_frame:
             raise ValidationError("reference_frame", "true: the checkpoint was trained with a reference frame",
                                   "false", config.weights)
-        if config.reference_frame:
-            model.preset = model.preset.replace(reference_frame=True)
-        check_object_dropout(config, model.preset)
-        return model
-    if preset.hf_repo is not None:
+    elif preset.hf_repo is not None:
         raise MissingWeightsError(preset.hf_repo, preset.default_weights_dir(), f"https://huggingface.co/{preset.hf_repo}",
                                   hint="pass weights=<local Wan diffusers directory>")
-    check_object_dropout(config, preset)
-    return ContactFlowWorldModel.from_preset(preset, seed=config.seed)
+    else:
+        model = ContactFlowWorldModel.from_preset(preset, seed=config.seed)
+    if config.reference_frame:  # no weights change: switched on for a fresh model and a loaded one alike
+        model.preset = model.preset.replace(reference_frame=True)
+    check_object_dropout(config, model.preset)
+    return model
 
 
 def check_object_dropout(config: TrainConfig, preset) -> None:
