@@ -296,3 +296,45 @@ for s in heldout fresh; do
       --heldout kuka_wsg50=$W/${s}_close_kuka_wsg50 --out $W/carry_reference4_$s --clips 30
   python docs/results/model_carry/reference_sensitivity.py $W/runs/cf12refdrop/final $W/${s}_close_panda
 done
+# session 14, the v11 models: the silhouette and first-frame-only lineages through the same four reference-frame
+# cycles as the contact-flow probe above (cf9ref .. cf12refdrop: seeds 9-12; 3,000 steps at window stride 4, then
+# 4,000 at stride 1 on $W/latents_v11fail_s1, 3,000 with the cube painted out of 30% of the first frames, 2,500 with
+# 15% at lr 2e-4; the two side by side, one thread each, ~0.3-0.6 s/step), packaged with the loss log of all twelve
+# cycles into $W/v11 (measured, NOT adopted: verify got worse; $M stays v10), then verify of the three v11 models and v10's contact-flow model on the
+# same 30 x 6 candidates per embodiment, the carry tables of both samples beside v10 (results_v11{,_fresh}.*), and
+# the held-out evaluation (docs/results/model_carry/results_v11_demo_heldout.md)
+for k in sil nocf; do
+  C="--set num_threads=1 --set time_limit_s=4000 --json"
+  contactflow train $W/runs/${k}8fail/final/train_config.json --set weights=$W/runs/${k}8fail/final --set seed=9 \
+      --set output_dir=$W/runs/${k}9ref --set max_steps=3000 --set reference_frame=true $C
+  contactflow train $W/runs/${k}9ref/final/train_config.json --set weights=$W/runs/${k}9ref/final --set seed=10 \
+      --set output_dir=$W/runs/${k}10ref --set max_steps=4000 --set data.window_stride=1 \
+      --set data.latents_dir=$W/latents_v11fail_s1 --set reference_frame=true $C
+  contactflow train $W/runs/${k}10ref/final/train_config.json --set weights=$W/runs/${k}10ref/final --set seed=11 \
+      --set output_dir=$W/runs/${k}11refdrop --set max_steps=3000 --set reference_frame=true \
+      --set first_frame_object_dropout=0.3 $C
+  contactflow train $W/runs/${k}11refdrop/final/train_config.json --set weights=$W/runs/${k}11refdrop/final --set seed=12 \
+      --set output_dir=$W/runs/${k}12refdrop --set max_steps=2500 --set learning_rate=0.0002 --set reference_frame=true \
+      --set first_frame_object_dropout=0.15 $C
+done
+cp -r $M $W/v10
+for r in cf:demo_contactflow nocf:demo_no_control sil:demo_silhouette; do
+  k=${r%%:*}; name=${r##*:}
+  cat $W/v10/$name/train_log.jsonl $W/runs/${k}9ref/train_log.jsonl $W/runs/${k}10ref/train_log.jsonl \
+      $W/runs/${k}11refdrop/train_log.jsonl $W/runs/${k}12refdrop/train_log.jsonl > $W/train_log.jsonl
+  contactflow demo-model package --final $W/runs/${k}12refdrop/final --dest $W/v11/$name --steps 1 \
+      --file $W/train_log.jsonl --file $W/runs/${k}12refdrop/final/train_config.json
+done
+for e in panda kuka_wsg50; do
+  contactflow verify --model "contact flow=$W/v11/demo_contactflow" "robot silhouette=$W/v11/demo_silhouette" \
+      "first frame only=$W/v11/demo_no_control" "contact flow v10=$W/v10/demo_contactflow" --scenes 30 --embodiment $e \
+      --policy-eval --save $W/verify_v11_save --checkpoint $W/vck_v11 --out $W/verify_v11_$e.json
+done
+ROWS=(); rows "" $W/v11; rows " v10" $W/v10
+for s in heldout: fresh:_fresh; do
+  contactflow demo-model evaluate-carry "${ROWS[@]}" --heldout panda=$W/${s%%:*}_close_panda \
+      --heldout kuka_wsg50=$W/${s%%:*}_close_kuka_wsg50 --out $W/carry_v11${s##*:} --clips 30
+done
+contactflow demo-model evaluate --model "contact flow=$W/v11/demo_contactflow" --model "robot silhouette=$W/v11/demo_silhouette" \
+    --model "no contact flow=$W/v11/demo_no_control" --heldout $W/sim_heldout --out $W/eval_heldout_v11 \
+    --decode direct --decode first_frame_residual --decode first_frame_composite --vae-reference
