@@ -317,7 +317,7 @@ for k in sil nocf; do
       --set output_dir=$W/runs/${k}12refdrop --set max_steps=2500 --set learning_rate=0.0002 --set reference_frame=true \
       --set first_frame_object_dropout=0.15 $C
 done
-cp -r $M $W/v10
+# $W/v10 is the v10 block's packaging above (the committed v10 models)
 for r in cf:demo_contactflow nocf:demo_no_control sil:demo_silhouette; do
   k=${r%%:*}; name=${r##*:}
   cat $W/v10/$name/train_log.jsonl $W/runs/${k}9ref/train_log.jsonl $W/runs/${k}10ref/train_log.jsonl \
