@@ -139,7 +139,10 @@ def test_ray_tasks_on_a_local_ray_with_two_cpus(handmade_dataset, tmp_path, monk
     out = tmp_path / "out"
     s = run_extraction(ExtractJob(str(handmade_dataset), str(out), backends=handmade.gantry_backends),
                        workers=2, ray_address="local", progress=False).to_dict()
-    assert s["status"] == {"done": 3}
+    # once (1 of ~5 full runs, under xdist) one episode came back skipped: say why if it happens again
+    records = Manifest(out / "manifest.jsonl").records()
+    others = [(r["id"], r["status"], r.get("reason"), r.get("detail")) for r in records if r["status"] != "done"]
+    assert s["status"] == {"done": 3}, others
     assert sorted(r["id"] for r in _done(out)) == ["hm-0", "hm-1", "hm-2"]
 
 
